@@ -1,0 +1,173 @@
+"""The command line: parse, call the library, print. No logic of its own."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from corl_bench.errors import ProtocolViolation, UsageError, unknown_choice
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line and exit code 2."""
+
+    def error(self, message: str):  # noqa: D401 - argparse's signature
+        raise UsageError(message)
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="corl-bench", description="Continual offline RL benchmark harness")
+    commands = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+
+    run = commands.add_parser("run", help="train and evaluate methods on a sequence")
+    run.add_argument("--methods", required=True, help="comma-separated method names, or 'all'")
+    run.add_argument("--seq", required=True, help="sequence name (corl-bench list seqs)")
+    run.add_argument("--seeds", default="0", help="comma-separated seeds, e.g. 0,1,2")
+    run.add_argument("--preset", default="quick", help="smoke | quick | paper")
+    run.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    run.add_argument("--out", type=Path, default=None, help="experiment directory")
+    run.add_argument("--set", dest="assignments", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config value (repeatable), e.g. learner.lr=3e-4")
+    run.add_argument("--task-agnostic", action="store_true", help="withhold the task id at evaluation")
+    run.add_argument("--tuned", action="store_true", help="use the card's tuned values")
+    run.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    report = commands.add_parser("report", help="tables and plots for an experiment")
+    report.add_argument("experiment", type=Path)
+    report.add_argument("--out", type=Path, default=None)
+
+    listing = commands.add_parser("list", help="list methods or sequences")
+    listing.add_argument("what", help="methods | seqs")
+
+    show = commands.add_parser("show", help="show a method's card")
+    show.add_argument("what", help="method")
+    show.add_argument("name")
+
+    data = commands.add_parser("data", help="offline datasets")
+    data_commands = data.add_subparsers(dest="data_command", parser_class=_Parser, metavar="ACTION")
+    build = data_commands.add_parser("build", help="build a sequence's datasets")
+    build.add_argument("--seq", required=True)
+    build.add_argument("--quality", default=None, help="expert | medium | mixed (CW)")
+    build.add_argument("--preset", default="quick", help="sets the episodes per task")
+    build.add_argument("--episodes", type=int, default=None, help="episodes per task (overrides the preset)")
+    build.add_argument("--force", action="store_true", help="rebuild even if present")
+    data_commands.add_parser("list", help="datasets in the local store")
+    info = data_commands.add_parser("info", help="metadata of one dataset")
+    info.add_argument("dataset")
+    verify = data_commands.add_parser("verify", help="check checksums and readability")
+    verify.add_argument("dataset", nargs="?", default=None, help="one dataset id (default: all)")
+    return parser
+
+
+def _cmd_run(args) -> int:
+    from corl_bench.experiment import execute, parse_list, parse_seeds, plan_experiment
+
+    plan = plan_experiment(parse_list(args.methods, "methods"), args.seq, parse_seeds(args.seeds), args.preset,
+                           args.assignments, args.out, args.device, args.task_agnostic, args.tuned)
+    outcomes = execute(plan, progress=not args.no_progress)
+    for outcome in outcomes:
+        detail = f"({outcome.reason})" if outcome.reason else f"{outcome.timings.get('wall_time_s', 0):.1f}s"
+        print(f"{outcome.method:>12} seed{outcome.seed}: {outcome.status} {detail}")
+    print(f"results: {plan.out}")
+    return 1 if any(o.status != "finished" for o in outcomes) else 0
+
+
+def _cmd_report(args) -> int:
+    from corl_bench.report import write_report
+
+    if not args.experiment.exists():
+        raise UsageError(f"no experiment directory {args.experiment}")
+    written = write_report(args.experiment, args.out)
+    print(written["text"])
+    for path in written["files"]:
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_list(args) -> int:
+    if args.what == "methods":
+        from corl_bench.methods.registry import describe, method_names
+
+        print(f"{'method':<14}{'alignment':<11}{'learner':<9}{'strategy':<11}{'kind':<11}description")
+        for name in method_names():
+            d = describe(name)
+            kind = "reference" if d["reference"] else "continual"
+            print(f"{name:<14}{d['alignment']:<11}{d['learner']:<9}{d['strategy']:<11}{kind:<11}{d['description']}")
+    elif args.what in ("seqs", "sequences"):
+        from corl_bench.sequences import get_sequence, sequence_names
+
+        for name in sequence_names():
+            seq = get_sequence(name)
+            state = "pending: " + seq.pending if seq.pending else f"{len(seq.tasks)} tasks"
+            print(f"{name:<26}{state:<12.80}  {seq.description}")
+    else:
+        raise unknown_choice("list target", args.what, ["methods", "seqs"])
+    return 0
+
+
+def _cmd_show(args) -> int:
+    if args.what != "method":
+        raise unknown_choice("show target", args.what, ["method"])
+    from corl_bench.config import card_text
+
+    print(card_text(args.name), end="")
+    return 0
+
+
+def _cmd_data(args) -> int:
+    from corl_bench.data import store
+
+    if args.data_command == "build":
+        from corl_bench.data.builders import build_sequence_data
+        from corl_bench.presets import get_preset
+        from corl_bench.sequences import get_sequence
+
+        sequence = get_sequence(args.seq)
+        episodes = args.episodes or get_preset(args.preset)["run"]["dataset_episodes"]
+        for dataset in build_sequence_data(sequence, args.quality, episodes, force=args.force):
+            meta = store.info(dataset)
+            print(f"{dataset}: {meta['episodes']} episodes, {meta['transitions']} transitions, "
+                  f"success {meta['success_rate']:.2f}, return {meta['return_mean']:.1f}")
+    elif args.data_command == "list":
+        for meta in store.list_local():
+            print(f"{meta['dataset_id']:<60} {meta['transitions']:>9} transitions  {meta.get('quality', '')}")
+    elif args.data_command == "info":
+        import json
+
+        print(json.dumps(store.info(args.dataset), indent=2))
+    elif args.data_command == "verify":
+        targets = [args.dataset] if args.dataset else [m["dataset_id"] for m in store.list_local()]
+        failed = 0
+        for dataset in targets:
+            problems = store.verify(dataset)
+            failed += bool(problems)
+            print(f"{dataset}: " + ("ok" if not problems else "FAILED: " + "; ".join(problems)))
+        return 1 if failed else 0
+    else:
+        raise unknown_choice("data action", str(args.data_command), ["build", "list", "info", "verify"])
+    return 0
+
+
+COMMANDS = {"run": _cmd_run, "report": _cmd_report, "list": _cmd_list, "show": _cmd_show, "data": _cmd_data}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _build_parser().parse_args(argv)
+        if args.command is None:
+            raise UsageError("a command is needed; valid: " + ", ".join(COMMANDS))
+        return COMMANDS[args.command](args)
+    except UsageError as err:
+        print(f"corl-bench: error: {err}", file=sys.stderr)
+        return 2
+    except ProtocolViolation as err:
+        print(f"corl-bench: protocol violation: {err}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("corl-bench: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""Method cards and config resolution.
+
+Resolution order (later wins): card defaults < the card's per-sequence overrides <
+preset scaling < tuned values (``--tuned``) < ``--set key=value``.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import yaml
+
+from corl_bench.errors import UsageError, unknown_choice
+from corl_bench.paths import CARDS_DIR
+from corl_bench.presets import get_preset
+from corl_bench.sequences import SequenceSpec
+
+CONFIG_SECTIONS = ("method", "alignment", "learner", "strategy", "run")
+
+
+def card_names(cards_dir: Path = CARDS_DIR) -> list[str]:
+    return sorted(p.stem for p in cards_dir.glob("*.yaml") if not p.name.startswith("_"))
+
+
+def card_path(name: str, cards_dir: Path = CARDS_DIR) -> Path:
+    path = cards_dir / f"{name}.yaml"
+    if name.startswith("_") or not path.exists():
+        raise unknown_choice("method", name, card_names(cards_dir))
+    return path
+
+
+def card_text(name: str, cards_dir: Path = CARDS_DIR) -> str:
+    """The card as written (sources are its comments), with the files it includes."""
+    path = card_path(name, cards_dir)
+    text = path.read_text()
+    include = (yaml.safe_load(text) or {}).get("include")
+    if include:
+        text += f"\n# ---- included from {include} ----\n" + (cards_dir / include).read_text()
+    return text
+
+
+def deep_merge(base: dict, update: dict) -> dict:
+    merged = copy.deepcopy(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = deep_merge(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def load_card(name: str, cards_dir: Path = CARDS_DIR) -> dict:
+    card = yaml.safe_load(card_path(name, cards_dir).read_text()) or {}
+    include = card.pop("include", None)
+    if include:
+        card = deep_merge(yaml.safe_load((cards_dir / include).read_text()) or {}, card)
+    return card
+
+
+def flatten(config: dict, prefix: str = "") -> dict:
+    flat = {}
+    for key, value in config.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            flat.update(flatten(value, dotted + "."))
+        else:
+            flat[dotted] = value
+    return flat
+
+
+def set_dotted(config: dict, dotted: str, value) -> None:
+    *parents, leaf = dotted.split(".")
+    node = config
+    for part in parents:
+        node = node.setdefault(part, {})
+    node[leaf] = value
+
+
+def parse_assignments(assignments: list[str]) -> dict[str, object]:
+    parsed = {}
+    for item in assignments:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"--set expects key=value, got '{item}'")
+        try:
+            parsed[key.strip()] = yaml.safe_load(raw)
+        except yaml.YAMLError as err:
+            raise UsageError(f"--set {key}: cannot parse value '{raw}' ({err.__class__.__name__})") from err
+    return parsed
+
+
+def _apply(config: dict, values: dict, origin: str) -> None:
+    valid = flatten(config)
+    for dotted, value in values.items():
+        if dotted not in valid:
+            raise unknown_choice(f"key (in {origin})", dotted, sorted(valid))
+        set_dotted(config, dotted, value)
+
+
+def resolve_config(
+    name: str,
+    sequence: SequenceSpec,
+    preset: str,
+    assignments: list[str] | None = None,
+    tuned: bool = False,
+    cards_dir: Path = CARDS_DIR,
+) -> dict:
+    """The full config of one run; every key a --set may change is present in it."""
+    from corl_bench.methods.registry import learner_class
+
+    card = load_card(name, cards_dir)
+    preset_spec = get_preset(preset)
+    config = {section: copy.deepcopy(card.get(section) or {}) for section in CONFIG_SECTIONS}
+    config["method"]["name"] = name
+    config["run"] = {**copy.deepcopy(preset_spec["run"]), "quality": None, **config["run"]}
+    overrides = (card.get("overrides") or {}).get(sequence.name, {})
+    _apply(config, overrides, f"{name}.yaml overrides.{sequence.name}")
+    if preset_spec.get("width"):
+        config["learner"] = learner_class(config["method"]["learner"]).scale_width(
+            config["learner"], preset_spec["width"]
+        )
+    tuned_values = {}
+    if tuned:
+        tuned_values = ((card.get("tuned") or {}).get(sequence.name) or {}).get("values", {})
+        _apply(config, tuned_values, f"{name}.yaml tuned.{sequence.name}")
+    user = parse_assignments(assignments or [])
+    _apply(config, user, "--set")
+    config["provenance"] = {
+        "card": str(card_path(name, cards_dir).name),
+        "sequence_overrides": overrides,
+        "preset": preset,
+        "tuned": tuned_values,
+        "set": user,
+    }
+    return config

@@ -1,0 +1,1 @@
+"""Offline datasets: the Minari-format store, builders and in-memory arrays."""

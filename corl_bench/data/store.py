@@ -1,0 +1,164 @@
+"""The Minari-format store: our datasets live under Minari's root so Minari's own tools see them.
+
+Each dataset is a normal Minari dataset (``data/metadata.json`` + ``data/main_data.hdf5``)
+under the local namespace ``corl_bench/``, plus a sidecar ``data/corl_bench.json`` with how
+it was built (builder, quality, noise, seeds, statistics) and the SHA-256 of its files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from corl_bench.data.dataset import OfflineDataset
+from corl_bench.errors import UsageError
+from corl_bench.paths import MINARI_NAMESPACE, minari_root
+from corl_bench.results import write_json
+
+SIDECAR = "corl_bench.json"
+CHECKSUMMED = ("main_data.hdf5", "metadata.json")
+
+
+def dataset_id(kind: str, task_name: str, quality: str, episodes: int, version: int = 0) -> str:
+    return f"{MINARI_NAMESPACE}/{kind}/{task_name}/{quality}-{episodes}ep-v{version}"
+
+
+def dataset_path(dataset: str) -> Path:
+    return minari_root() / dataset
+
+
+def exists(dataset: str) -> bool:
+    return (dataset_path(dataset) / "data" / SIDECAR).exists()
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_dataset(
+    dataset: str,
+    episodes: list[dict],
+    observation_space: gym.spaces.Box,
+    action_space: gym.spaces.Box,
+    metadata: dict,
+) -> Path:
+    """Write episodes (dicts of whole arrays) as a Minari dataset, then the sidecar last:
+    a dataset without its sidecar counts as absent, so an interrupted build is rebuilt."""
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    target = dataset_path(dataset)
+    if target.exists():
+        shutil.rmtree(target)
+    buffers = [
+        EpisodeBuffer(
+            id=i,
+            seed=int(ep["seed"]),
+            observations=np.asarray(ep["observations"], dtype=np.float64),
+            actions=np.asarray(ep["actions"], dtype=np.float32),
+            rewards=list(map(float, ep["rewards"])),
+            terminations=list(map(bool, ep["terminations"])),
+            truncations=list(map(bool, ep["truncations"])),
+            infos={"success": np.asarray(ep.get("success_steps", np.zeros(len(ep["actions"]) + 1)), bool)},
+        )
+        for i, ep in enumerate(episodes)
+    ]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # minari asks for author/email/permalink fields
+        minari.create_dataset_from_buffers(
+            dataset_id=dataset,
+            buffer=buffers,
+            observation_space=observation_space,
+            action_space=action_space,
+            algorithm_name=metadata.get("builder", "corl-bench"),
+            author="corl-bench",
+            code_permalink="corl_bench/data/builders.py",
+            description=metadata.get("description", ""),
+        )
+    data_dir = target / "data"
+    sidecar = dict(metadata)
+    sidecar["dataset_id"] = dataset
+    sidecar["sha256"] = {name: _sha256(data_dir / name) for name in CHECKSUMMED}
+    write_json(data_dir / SIDECAR, sidecar)
+    return target
+
+
+def info(dataset: str) -> dict:
+    path = dataset_path(dataset) / "data" / SIDECAR
+    if not path.exists():
+        raise UsageError(f"no dataset '{dataset}' under {minari_root()}")
+    return json.loads(path.read_text())
+
+
+def verify(dataset: str) -> list[str]:
+    """Problems found (empty when the dataset is intact): checksums, then a full Minari read."""
+    data_dir = dataset_path(dataset) / "data"
+    try:
+        sidecar = info(dataset)
+    except UsageError as err:
+        return [str(err)]
+    problems = []
+    for name in CHECKSUMMED:
+        path = data_dir / name
+        if not path.exists():
+            problems.append(f"{name} is missing")
+        elif _sha256(path) != sidecar["sha256"][name]:
+            problems.append(f"{name} does not match its recorded SHA-256 (corrupted or truncated)")
+    if problems:
+        return problems
+    try:
+        loaded = load(dataset)
+    except Exception as err:  # a damaged HDF5 file raises many kinds of error
+        return [f"cannot be read: {type(err).__name__}: {err}"]
+    if loaded.size != sidecar["transitions"] or loaded.num_episodes != sidecar["episodes"]:
+        problems.append(
+            f"holds {loaded.num_episodes} episodes / {loaded.size} transitions, "
+            f"metadata says {sidecar['episodes']} / {sidecar['transitions']}"
+        )
+    return problems
+
+
+def load(dataset: str) -> OfflineDataset:
+    import minari
+
+    from corl_bench.protocol.guard import check_dataset_read
+
+    check_dataset_read(dataset)
+    if not exists(dataset):
+        raise UsageError(f"no dataset '{dataset}' under {minari_root()}; build it with `corl-bench data build`")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        minari_dataset = minari.load_dataset(dataset)
+        episodes = []
+        for episode in minari_dataset.iterate_episodes():
+            success = episode.infos.get("success") if isinstance(episode.infos, dict) else None
+            episodes.append(
+                {
+                    "observations": episode.observations,
+                    "actions": episode.actions,
+                    "rewards": episode.rewards,
+                    "terminations": episode.terminations,
+                    "truncations": episode.truncations,
+                    "success": bool(np.any(success)) if success is not None else None,
+                }
+            )
+    return OfflineDataset.from_episodes(episodes)
+
+
+def list_local() -> list[dict]:
+    root = minari_root() / MINARI_NAMESPACE
+    found = []
+    for sidecar in sorted(root.glob(f"**/data/{SIDECAR}")):
+        meta = json.loads(sidecar.read_text())
+        found.append(meta)
+    return found

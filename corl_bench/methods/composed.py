@@ -1,0 +1,132 @@
+"""A method composed of an alignment, a learner and a strategy.
+
+Named methods (the cards in methods/) pick the three parts and their defaults; this class
+runs the shared training loop so that the strategy is the only thing that differs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from corl_bench.methods.align import ALIGNMENTS
+from corl_bench.methods.base import Footprint, Method
+from corl_bench.methods.learners.bc import LEARNERS
+from corl_bench.methods.strategies.basic import STRATEGIES
+from corl_bench.protocol.guard import TaskData
+from corl_bench.sequences import SequenceSpec, TaskSpec
+
+
+class ComposedMethod(Method):
+    def __init__(self, sequence: SequenceSpec, config: dict, seed: int, device: str = "cpu"):
+        super().__init__(sequence, config, seed, device)
+        parts = config["method"]
+        self.name = parts["name"]
+        self.alignment = ALIGNMENTS[parts["alignment"]](sequence, config.get("alignment", {}))
+        self.learner_cls = LEARNERS[parts["learner"]]
+        self.learner_config = config.get("learner", {})
+        self.strategy = STRATEGIES[parts["strategy"]](self, config.get("strategy", {}))
+        self.needs_all_data = self.strategy.needs_all_data
+        self.reference = self.strategy.reference
+        self.rng = np.random.default_rng(seed)
+        self.optimizer: torch.optim.Optimizer | None = None
+        self._task: TaskSpec | None = None
+        self._data: TaskData | None = None
+        self._steps_per_task = int(config["run"]["steps_per_task"])
+        self.strategy.setup()
+        self.needs_task_id = self.strategy.needs_task_id or self.strategy.learner_for(0).needs_task_id
+
+    # building blocks the strategies use ---------------------------------------------
+    def new_learner(self, key: int) -> torch.nn.Module:
+        """A learner whose initial weights depend only on (seed, key)."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed * 1_000_003 + key)
+            learner = self.learner_cls(
+                self.alignment.obs_dim, self.alignment.act_dim, len(self.sequence.tasks), self.learner_config
+            )
+        return learner.to(self.device)
+
+    def reset_optimizer(self, learner: torch.nn.Module) -> None:
+        self.optimizer = torch.optim.Adam(learner.parameters(), lr=float(self.learner_config.get("lr", 1e-3)))
+
+    def aligned_batch(self, data: TaskData, rng: np.random.Generator, batch_size: int, position: int):
+        raw = data.sample(batch_size, rng, position=position)
+        task_id = int(raw["task"][0])
+        actions, mask = self.alignment.actions(raw["actions"], task_id)
+        device = self.device
+        return {
+            "observations": torch.as_tensor(self.alignment.observations(raw["observations"], task_id), device=device),
+            "actions": torch.as_tensor(actions, device=device),
+            "action_mask": torch.as_tensor(mask, device=device),
+            "task": torch.as_tensor(raw["task"], device=device),
+        }
+
+    # the Method contract -----------------------------------------------------------------
+    def begin_task(self, task: TaskSpec, data: TaskData) -> int:
+        self._task, self._data = task, data
+        self.alignment.fit(task, data)
+        self.strategy.on_task_start(task, data)
+        return self._steps_per_task
+
+    def train_steps(self, steps: int) -> dict[str, float]:
+        learner = self.strategy.learner_for(self._task.index)
+        learner.train()
+        batch_size = int(self.learner_config.get("batch_size", 256))
+        grad_clip = self.learner_config.get("grad_clip")
+        total = 0.0
+        for _ in range(steps):
+            batch = self.strategy.batch(self._data, self.rng, batch_size)
+            loss = learner.loss(batch) + self.strategy.penalty(learner)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.strategy.after_backward(learner)
+            if grad_clip:
+                torch.nn.utils.clip_grad_norm_(learner.parameters(), float(grad_clip))
+            self.optimizer.step()
+            total += float(loss.detach())
+            if not np.isfinite(total):
+                raise FloatingPointError(f"loss became {total} while training {self._task.name}")
+        return {"loss": total / max(steps, 1)}
+
+    def end_task(self) -> None:
+        self.strategy.on_task_end(self._task, self._data)
+        self._data = None  # the handle is revoked by the driver; drop our reference too
+
+    @torch.no_grad()
+    def act(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
+        learner = self.strategy.learner_for(task_id)
+        learner.eval()
+        aligned = torch.as_tensor(self.alignment.observations(observations, task_id), device=self.device)
+        task = None
+        if learner.needs_task_id:
+            task = torch.full((aligned.shape[0],), int(task_id), dtype=torch.long, device=self.device)
+        actions = learner.predict(aligned, task).cpu().numpy()
+        return self.alignment.decode_actions(actions, task_id)
+
+    def state_dict(self) -> dict:
+        return {
+            "strategy": self.strategy.state_dict(),
+            "alignment": self.alignment.state_dict(),
+            "optimizer": self.optimizer.state_dict() if self.optimizer is not None else None,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.strategy.load_state_dict(state["strategy"])
+        self.alignment.load_state_dict(state["alignment"])
+        self.rng.bit_generator.state = state["rng"]
+        if state["optimizer"] is not None:
+            if self.optimizer is None:
+                self.reset_optimizer(self.strategy.learner_for(0))
+            self.optimizer.load_state_dict(state["optimizer"])
+
+    def footprint(self) -> Footprint:
+        learners = self.strategy.learners()
+        parameters = sum(p.numel() for learner in learners for p in learner.parameters())
+        return Footprint(
+            parameters=parameters + self.alignment.parameters(),
+            trainable_parameters=parameters + self.alignment.parameters(),
+            retained_samples=0,
+            retained_bytes=0,
+            models=len(learners),
+        )

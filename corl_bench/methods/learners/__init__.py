@@ -1,0 +1,1 @@
+"""Offline learners: networks and their losses, independent of any continual strategy."""

@@ -1,0 +1,76 @@
+"""Behavior cloning: an MLP policy regressed onto the dataset's actions.
+
+The network follows Continual World's actor trunk (Dense -> LayerNorm -> tanh, then Dense
+layers with the chosen activation) with a deterministic tanh-squashed output. Task
+conditioning: a one-hot task id appended to the input (``onehot``, CW's default), one
+output head per task (``heads``, CW's multi-head setting), or none (``none``: the learner
+can then act without a task id).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+ACTIVATIONS = {"relu": nn.ReLU, "leaky_relu": nn.LeakyReLU, "tanh": nn.Tanh, "mish": nn.Mish}
+CONDITIONINGS = ("onehot", "heads", "none")
+
+
+class BCLearner(nn.Module):
+    name = "bc"
+
+    def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, config: dict):
+        super().__init__()
+        conditioning = config.get("conditioning", "onehot")
+        if conditioning not in CONDITIONINGS:
+            raise ValueError(f"bc conditioning must be one of {CONDITIONINGS}, not {conditioning}")
+        self.conditioning = conditioning
+        self.num_tasks = num_tasks
+        self.act_dim = act_dim
+        hidden = list(config.get("hidden", [256, 256]))
+        activation = ACTIVATIONS[config.get("activation", "relu")]
+        in_dim = obs_dim + (num_tasks if conditioning == "onehot" else 0)
+        layers: list[nn.Module] = [nn.Linear(in_dim, hidden[0])]
+        if config.get("layer_norm", True):
+            layers += [nn.LayerNorm(hidden[0]), nn.Tanh()]
+        else:
+            layers.append(activation())
+        for width_in, width_out in zip(hidden[:-1], hidden[1:]):
+            layers += [nn.Linear(width_in, width_out), activation()]
+        self.trunk = nn.Sequential(*layers)
+        heads = num_tasks if conditioning == "heads" else 1
+        self.head = nn.Linear(hidden[-1], act_dim * heads)
+
+    @property
+    def needs_task_id(self) -> bool:
+        return self.conditioning != "none"
+
+    def forward(self, observations: torch.Tensor, task: torch.Tensor | None) -> torch.Tensor:
+        if self.conditioning == "onehot":
+            onehot = nn.functional.one_hot(task, self.num_tasks).to(observations.dtype)
+            observations = torch.cat([observations, onehot], dim=-1)
+        out = self.head(self.trunk(observations))
+        if self.conditioning == "heads":
+            out = out.view(-1, self.num_tasks, self.act_dim)
+            out = out[torch.arange(out.shape[0], device=out.device), task]
+        return torch.tanh(out)
+
+    def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Mean squared error over the action dimensions that exist for each sample's task."""
+        predicted = self(batch["observations"], batch["task"])
+        mask = batch["action_mask"]
+        return (((predicted - batch["actions"]) ** 2) * mask).sum() / mask.sum().clamp_min(1.0)
+
+    @torch.no_grad()
+    def predict(self, observations: torch.Tensor, task: torch.Tensor | None) -> torch.Tensor:
+        return self(observations, task)
+
+    @staticmethod
+    def scale_width(config: dict, width: int) -> dict:
+        """Presets and --param-budget scale the hidden width, keeping the depth."""
+        scaled = dict(config)
+        scaled["hidden"] = [int(width)] * len(config.get("hidden", [256, 256]))
+        return scaled
+
+
+LEARNERS = {"bc": BCLearner}

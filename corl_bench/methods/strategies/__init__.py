@@ -1,0 +1,1 @@
+"""Continual strategies: what happens to the learner between and across tasks."""

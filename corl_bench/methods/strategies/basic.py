@@ -1,0 +1,112 @@
+"""The three reference strategies: finetune, separate and multitask.
+
+- ``finetune``: one learner trained on each task in turn (the lower bound of forgetting).
+- ``separate``: a fresh learner per task (the forward-transfer reference, and the answer
+  to "why not one model per task?"). An unseen task is evaluated with the untrained
+  learner it will start from.
+- ``multitask``: one learner trained on all tasks' data jointly (needs all data: a
+  non-continual reference, never ranked with continual methods).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+class Strategy:
+    """Hooks a strategy may override; the defaults are plain sequential fine-tuning."""
+
+    name = "finetune"
+    needs_all_data = False
+    needs_task_id = False
+    reference = False
+
+    def __init__(self, method, config: dict):
+        self.method = method
+        self.config = config
+
+    # learners -------------------------------------------------------------------------
+    def setup(self) -> None:
+        self.learner = self.method.new_learner(0)
+
+    def learner_for(self, task_id: int | None):
+        return self.learner
+
+    def learners(self) -> list:
+        return [self.learner]
+
+    # the task's phase ---------------------------------------------------------------
+    def on_task_start(self, task, data) -> None:
+        if self.config.get("reset_optimizer", True) or self.method.optimizer is None:
+            self.method.reset_optimizer(self.learner_for(task.index))
+
+    def batch(self, data, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        return self.method.aligned_batch(data, rng, batch_size, position=0)
+
+    def penalty(self, learner) -> torch.Tensor | float:
+        return 0.0
+
+    def after_backward(self, learner) -> None:
+        """Gradient surgery (A-GEM, PackNet) goes here."""
+
+    def on_task_end(self, task, data) -> None:
+        """Importance estimates, pruning, memory updates go here."""
+
+    # persistence ----------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"learners": [learner.state_dict() for learner in self.learners()]}
+
+    def load_state_dict(self, state: dict) -> None:
+        for learner, learner_state in zip(self.learners(), state["learners"]):
+            learner.load_state_dict(learner_state)
+
+
+class Finetune(Strategy):
+    name = "finetune"
+
+
+class Separate(Strategy):
+    name = "separate"
+    needs_task_id = True
+    reference = True
+
+    def setup(self) -> None:
+        self._learners: dict[int, torch.nn.Module] = {}
+
+    def learner_for(self, task_id: int | None):
+        if task_id is None:
+            raise ValueError("separate needs the task id to pick its model")
+        if task_id not in self._learners:
+            # Seeded per task: the untrained model evaluated before task j is the one j starts from.
+            self._learners[task_id] = self.method.new_learner(task_id)
+        return self._learners[task_id]
+
+    def learners(self) -> list:
+        return [self.learner_for(i) for i in range(len(self.method.sequence.tasks))]
+
+    def on_task_start(self, task, data) -> None:
+        self.method.reset_optimizer(self.learner_for(task.index))
+
+
+class Multitask(Strategy):
+    name = "multitask"
+    needs_all_data = True
+    reference = True
+
+    def batch(self, data, rng, batch_size):
+        """Tasks balanced in every batch: each task gets batch_size / N samples (± 1)."""
+        count = len(data.tasks)
+        sizes = np.full(count, batch_size // count)
+        sizes[: batch_size % count] += 1
+        parts = [self.method.aligned_batch(data, rng, int(n), position=p)
+                 for p, n in enumerate(sizes) if n > 0]
+        return {key: torch.cat([part[key] for part in parts]) for key in parts[0]}
+
+    def on_task_start(self, task, data) -> None:
+        # One joint training run split into N phases: the optimizer carries across phases.
+        if self.method.optimizer is None:
+            self.method.reset_optimizer(self.learner)
+
+
+STRATEGIES = {"finetune": Finetune, "separate": Separate, "multitask": Multitask}

@@ -1,0 +1,48 @@
+"""Presets scale the budget, never the method: steps, data, evaluation and model width.
+
+This is the one place these numbers live. ``width`` (when set) replaces each learner's
+hidden width through the learner's own ``scale_width``; None keeps the card's width.
+"""
+
+from __future__ import annotations
+
+from corl_bench.errors import unknown_choice
+
+PRESETS: dict[str, dict] = {
+    "smoke": {  # seconds: for tests and for checking an install
+        "run": {
+            "steps_per_task": 20,
+            "eval_every": 0,          # 0: evaluate at the end of each task only
+            "eval_episodes": 2,
+            "num_envs": 2,
+            "dataset_episodes": 4,
+        },
+        "width": 32,
+    },
+    "quick": {  # minutes on a laptop CPU
+        "run": {
+            "steps_per_task": 2000,
+            "eval_every": 1000,
+            "eval_episodes": 5,
+            "num_envs": 5,
+            "dataset_episodes": 50,
+        },
+        "width": None,
+    },
+    "paper": {  # the papers' budgets (L2M/CW offline: 100k updates per task), for a GPU
+        "run": {
+            "steps_per_task": 100_000,
+            "eval_every": 10_000,
+            "eval_episodes": 10,
+            "num_envs": 10,
+            "dataset_episodes": 1000,
+        },
+        "width": None,
+    },
+}
+
+
+def get_preset(name: str) -> dict:
+    if name not in PRESETS:
+        raise unknown_choice("preset", name, list(PRESETS))
+    return PRESETS[name]

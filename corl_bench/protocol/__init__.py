@@ -1,0 +1,1 @@
+"""The continual protocol: task stream and data guard, replay memory, driver, evaluator."""

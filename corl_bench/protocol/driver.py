@@ -1,0 +1,228 @@
+"""The training driver: one (method, sequence, seed) run under the continual protocol.
+
+For each task i: open a TaskData handle on task i's data only (all tasks' data for a
+method that declares ``needs_all_data``), let the method learn in chunks of
+``eval_every`` steps with an evaluation on every task after each chunk, revoke the
+handle, evaluate on every task, checkpoint. The performance matrix R[i, j] (score on
+task j after task i) is kept as ``last`` (after the task) and ``best`` (best evaluation
+point during the task's phase).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import platform
+import resource
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from corl_bench import __version__
+from corl_bench.data import store
+from corl_bench.data.dataset import OfflineDataset
+from corl_bench.errors import UsageError
+from corl_bench.methods.base import Method
+from corl_bench.methods.registry import create_method
+from corl_bench.paths import PROJECT_ROOT
+from corl_bench.protocol.evaluator import Evaluator
+from corl_bench.protocol.guard import TaskData, guarded
+from corl_bench.results import (
+    atomic_write_bytes,
+    atomic_write_text,
+    curves_to_csv,
+    matrix_to_csv,
+    write_json,
+    write_yaml,
+)
+from corl_bench.seeding import seed_everything
+from corl_bench.sequences import SequenceSpec
+
+
+@dataclass
+class RunOutcome:
+    method: str
+    seed: int
+    path: Path
+    status: str
+    last: np.ndarray | None = None
+    reason: str | None = None
+    timings: dict = field(default_factory=dict)
+
+
+def environment_record(device: str) -> dict:
+    """What ran this: package and library versions, git commit, hardware."""
+    import gymnasium
+    import mujoco
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
+                                text=True, timeout=5).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    record = {
+        "corl_bench": __version__,
+        "git_commit": commit,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "numpy": np.__version__,
+        "gymnasium": gymnasium.__version__,
+        "mujoco": mujoco.__version__,
+        "device": device,
+    }
+    if device.startswith("cuda") and torch.cuda.is_available():
+        record["gpu"] = torch.cuda.get_device_name(0)
+    return record
+
+
+def configure_torch(device: str) -> None:
+    """One intra-op thread on CPU by default: the harness's networks and batches are small,
+    and two threads on a busy 2-core machine made a BC update 100x slower (3 ms vs 368 ms,
+    measured). CORL_BENCH_THREADS overrides it."""
+    if device == "cpu":
+        torch.set_num_threads(int(os.environ.get("CORL_BENCH_THREADS", "1")))
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+class RunLog:
+    def __init__(self, path: Path):
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("")
+
+    def __call__(self, message: str) -> None:
+        with open(self.path, "a", encoding="utf-8") as handle:
+            handle.write(f"{message}\n")
+
+
+def run_method(
+    method_name: str,
+    sequence: SequenceSpec,
+    seed: int,
+    config: dict,
+    datasets: dict[str, OfflineDataset],
+    dataset_ids: dict[str, str],
+    out_dir: Path,
+    device: str = "cpu",
+    task_agnostic: bool = False,
+    progress: bool = True,
+) -> RunOutcome:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log = RunLog(out_dir / "log.txt")
+    configure_torch(device)
+    seed_everything(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    write_yaml(out_dir / "config.yaml", {**config, "sequence": sequence.name, "seed": seed,
+                                         "task_agnostic": task_agnostic, "datasets": dataset_ids})
+    write_json(out_dir / "env.json", environment_record(device))
+    write_json(out_dir / "status.json", {"status": "running"})
+
+    method = create_method(config, sequence, seed, device)
+    if task_agnostic and method.needs_task_id:
+        raise UsageError(f"method '{method_name}' needs the task id at evaluation; it cannot run --task-agnostic")
+    config["method"]["reference"] = method.reference
+    write_yaml(out_dir / "config.yaml", {**config, "sequence": sequence.name, "seed": seed,
+                                         "task_agnostic": task_agnostic, "datasets": dataset_ids})
+    run = config["run"]
+    evaluator = Evaluator(sequence, run["eval_episodes"], run["num_envs"], seed, task_agnostic)
+    count = len(sequence.tasks)
+    last = np.full((count, count), np.nan)
+    best = np.full((count, count), np.nan)
+    curves: list[dict] = []
+    wall_per_task: list[float] = []
+    train_seconds = 0.0
+    global_step = 0
+
+    def evaluate(phase: int, step_in_task: int) -> np.ndarray:
+        with guarded(set()):  # evaluation reads no dataset
+            scores = evaluator.evaluate(method)
+        for j, result in enumerate(scores):
+            curves.append({"phase": phase, "step_in_task": step_in_task, "global_step": global_step,
+                           "eval_task": j, "score": result.score, "mean_return": result.mean_return,
+                           "episodes": result.episodes})
+        log(f"eval phase={phase} step={step_in_task} scores=" + " ".join(f"{r.score:.3f}" for r in scores))
+        return np.array([r.score for r in scores])
+
+    bar = tqdm(total=count * int(run["steps_per_task"]), desc=f"{method_name} seed{seed}", unit="step",
+               disable=not progress, leave=False)
+    try:
+        for i, task in enumerate(sequence.tasks):
+            started = time.perf_counter()
+            handle = _open_handle(method, sequence, i, datasets)
+            allowed = set(dataset_ids.values()) if method.needs_all_data else {dataset_ids[task.name]}
+            log(f"task {i} {task.name}: begin ({sum(handle.sizes())} transitions)")
+            best_row = np.full(count, -np.inf)
+            with guarded(allowed):
+                steps = method.begin_task(task, handle)
+                chunk = int(run["eval_every"]) or steps
+                done = 0
+                while done < steps:
+                    todo = min(chunk, steps - done)
+                    tick = time.perf_counter()
+                    losses = method.train_steps(todo)
+                    train_seconds += time.perf_counter() - tick
+                    done += todo
+                    global_step += todo
+                    bar.update(todo)
+                    log(f"task {i} step {done}/{steps} " + " ".join(f"{k}={v:.5f}" for k, v in losses.items()))
+                    if done < steps:
+                        best_row = np.fmax(best_row, evaluate(i, done))
+                method.end_task()
+            handle.revoke()
+            scores = evaluate(i, steps)
+            last[i] = scores
+            best[i] = np.fmax(best_row, scores)
+            _checkpoint(out_dir, method, i)
+            wall_per_task.append(round(time.perf_counter() - started, 3))
+            log(f"task {i} {task.name}: done in {wall_per_task[-1]:.1f}s")
+    finally:
+        bar.close()
+        evaluator.close()
+
+    names = sequence.task_names
+    atomic_write_text(out_dir / "matrix.csv", matrix_to_csv(last, best, names))
+    atomic_write_text(out_dir / "curves.csv", curves_to_csv(curves))
+    timings = {
+        "wall_time_per_task_s": wall_per_task,
+        "wall_time_s": round(sum(wall_per_task), 3),
+        "train_seconds": round(train_seconds, 3),
+        "eval_seconds": round(evaluator.seconds, 3),
+        "eval_env_steps": evaluator.env_steps,
+        "eval_env_steps_per_second": round(evaluator.steps_per_second, 1),
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+        "peak_gpu_mb": round(torch.cuda.max_memory_allocated() / 2**20, 1) if torch.cuda.is_available() else None,
+        "footprint": method.footprint().to_dict(),
+    }
+    write_json(out_dir / "compute.json", timings)
+    write_json(out_dir / "status.json", {"status": "finished"})
+    return RunOutcome(method_name, seed, out_dir, "finished", last=last, timings=timings)
+
+
+def _open_handle(method: Method, sequence: SequenceSpec, phase: int, datasets) -> TaskData:
+    if method.needs_all_data:
+        return TaskData(list(sequence.tasks), [datasets[t.name] for t in sequence.tasks], phase)
+    task = sequence.tasks[phase]
+    return TaskData([task], [datasets[task.name]], phase)
+
+
+def _checkpoint(out_dir: Path, method: Method, task_index: int) -> None:
+    """The state after the last finished task (the one a resume starts from)."""
+    buffer = io.BytesIO()
+    torch.save({"task_index": task_index, "method": method.state_dict()}, buffer)
+    atomic_write_bytes(out_dir / "checkpoints" / "last.pt", buffer.getvalue())
+
+
+def load_datasets(dataset_ids: dict[str, str]) -> dict[str, OfflineDataset]:
+    return {name: store.load(dataset) for name, dataset in dataset_ids.items()}

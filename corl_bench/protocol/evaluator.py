@@ -1,0 +1,129 @@
+"""Evaluation: every task of the sequence, seen and unseen, in vectorized envs.
+
+Episodes use seeds from ``seeding.eval_episode_seeds`` (disjoint from data seeds), the same
+seeds at every evaluation point. Each env step is one batched ``method.act`` call for all
+parallel envs. Task-aware by default; task-agnostic runs withhold the task id.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from corl_bench.envs import make_vector_env
+from corl_bench.paths import DATASETS_SPEC_DIR
+from corl_bench.seeding import eval_episode_seeds
+from corl_bench.sequences import SequenceSpec, TaskSpec
+
+
+@dataclass
+class TaskScore:
+    score: float
+    mean_return: float
+    episodes: int
+
+
+def load_reference_scores(path: Path | None = None) -> dict:
+    path = path or DATASETS_SPEC_DIR / "reference_scores.yaml"
+    return yaml.safe_load(path.read_text()) or {}
+
+
+def score_episodes(task: TaskSpec, returns: np.ndarray, successes: np.ndarray, references: dict) -> float:
+    """The task's score from its episodes: success rate, mean return, or D4RL-normalized return."""
+    if task.score == "success_rate":
+        return float(np.mean(successes))
+    if task.score == "mean_return":
+        return float(np.mean(returns))
+    if task.score == "d4rl_normalized":
+        reference = references[task.env_id]
+        low, high = float(reference["random"]), float(reference["expert"])
+        return float((np.mean(returns) - low) / (high - low))
+    raise ValueError(f"unknown score '{task.score}' for task {task.name}")
+
+
+class Evaluator:
+    def __init__(
+        self,
+        sequence: SequenceSpec,
+        episodes: int,
+        num_envs: int,
+        run_seed: int,
+        task_agnostic: bool = False,
+        asynchronous: bool = False,
+    ):
+        self.sequence = sequence
+        self.episodes = int(episodes)
+        self.num_envs = max(1, min(int(num_envs), self.episodes))
+        self.run_seed = run_seed
+        self.task_agnostic = task_agnostic
+        self.asynchronous = asynchronous
+        self.references = load_reference_scores()
+        self._envs: dict[int, object] = {}
+        self.env_steps = 0
+        self.seconds = 0.0
+
+    def _venv(self, task: TaskSpec):
+        if task.index not in self._envs:
+            self._envs[task.index] = make_vector_env(task, self.num_envs, self.asynchronous)
+        return self._envs[task.index]
+
+    def evaluate(self, method) -> list[TaskScore]:
+        return [self.evaluate_task(method, task) for task in self.sequence.tasks]
+
+    def evaluate_task(self, method, task: TaskSpec) -> TaskScore:
+        started = time.perf_counter()
+        venv = self._venv(task)
+        n = venv.num_envs
+        queue = eval_episode_seeds(self.run_seed, task.index, self.episodes)
+        first = [queue.pop(0) if queue else None for _ in range(n)]
+        active = np.array([s is not None for s in first])
+        observations, _ = venv.reset(seed=[s if s is not None else 0 for s in first])
+        episode_return = np.zeros(n)
+        episode_success = np.zeros(n, dtype=bool)
+        returns: list[float] = []
+        successes: list[bool] = []
+        low, high = venv.single_action_space.low, venv.single_action_space.high
+        task_id = None if self.task_agnostic else task.index
+        while active.any():
+            actions = np.asarray(method.act(observations, task_id), dtype=np.float64)
+            actions = np.clip(actions[:, : task.act_dim], low, high)
+            observations, rewards, terminated, truncated, infos = venv.step(actions)
+            self.env_steps += int(active.sum())
+            episode_return += np.where(active, rewards, 0.0)
+            if "success" in infos:
+                episode_success |= active & (np.asarray(infos["success"], dtype=float) >= 1.0)
+            done = np.logical_or(terminated, truncated)
+            if not done.any():
+                continue
+            seeds = [0] * n
+            for i in np.flatnonzero(done):
+                if active[i]:
+                    returns.append(float(episode_return[i]))
+                    successes.append(bool(episode_success[i]))
+                if queue:
+                    seeds[i] = queue.pop(0)
+                    active[i] = True
+                else:
+                    active[i] = False  # idle: reset only so the vector env may step again
+                episode_return[i], episode_success[i] = 0.0, False
+            observations, _ = venv.reset(seed=seeds, options={"reset_mask": done})
+        self.seconds += time.perf_counter() - started
+        returns_array, success_array = np.array(returns), np.array(successes, dtype=float)
+        return TaskScore(
+            score=score_episodes(task, returns_array, success_array, self.references),
+            mean_return=float(returns_array.mean()),
+            episodes=len(returns),
+        )
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.env_steps / self.seconds if self.seconds else 0.0
+
+    def close(self) -> None:
+        for venv in self._envs.values():
+            venv.close()
+        self._envs.clear()

@@ -1,0 +1,114 @@
+"""The data guard: a method sees only the current task's data, and only while it learns it.
+
+Two mechanisms, both raising ``ProtocolViolation``:
+- ``TaskData`` is a revocable handle: after the driver revokes it (when the task's phase
+  ends), every read raises. A method that keeps the handle and reads it later is caught.
+- While a guarded run is active, the dataset store refuses to load any dataset other than
+  those the current phase is allowed (a method asking for another task's data is caught).
+A method that keeps past samples must keep them in ``ReplayMemory`` (protocol/memory.py),
+whose capacity is declared and reported.
+"""
+
+from __future__ import annotations
+
+import contextvars
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+
+from corl_bench.data.dataset import OfflineDataset
+from corl_bench.errors import ProtocolViolation
+from corl_bench.sequences import TaskSpec
+
+_allowed_datasets: contextvars.ContextVar[frozenset[str] | None] = contextvars.ContextVar(
+    "corl_bench_allowed_datasets", default=None
+)
+
+
+def check_dataset_read(dataset_id: str) -> None:
+    """Called by the store before every load; a no-op outside a guarded run."""
+    allowed = _allowed_datasets.get()
+    if allowed is not None and dataset_id not in allowed:
+        raise ProtocolViolation(
+            f"read of dataset '{dataset_id}' refused: the current phase may read only "
+            f"{sorted(allowed) or 'no dataset'}"
+        )
+
+
+@contextmanager
+def guarded(allowed: set[str]) -> Iterator[None]:
+    """Within this block the store loads only the ``allowed`` datasets."""
+    token = _allowed_datasets.set(frozenset(allowed))
+    try:
+        yield
+    finally:
+        _allowed_datasets.reset(token)
+
+
+class TaskData:
+    """The current task's dataset, readable until the driver revokes the handle.
+
+    Reads return copies (batches, whole arrays, episodes), never views of the store's arrays,
+    so revoking the handle really ends access through it.
+    """
+
+    def __init__(self, tasks: list[TaskSpec], datasets: list[OfflineDataset], phase: int):
+        if len(tasks) != len(datasets) or not tasks:
+            raise ValueError("one dataset per task, at least one task")
+        self._tasks = list(tasks)
+        self._datasets = list(datasets)
+        self._phase = phase
+        self._revoked = False
+
+    # --- what is always visible: the task's description, not its data ---------------
+    @property
+    def tasks(self) -> list[TaskSpec]:
+        return list(self._tasks)
+
+    @property
+    def task(self) -> TaskSpec:
+        """The task being learned (for a multitask handle: the phase's task)."""
+        return self._tasks[0] if len(self._tasks) == 1 else self._tasks[self._phase]
+
+    @property
+    def task_indices(self) -> list[int]:
+        return [t.index for t in self._tasks]
+
+    @property
+    def revoked(self) -> bool:
+        return self._revoked
+
+    def revoke(self) -> None:
+        self._revoked = True
+        self._datasets = []
+
+    def _check(self) -> list[OfflineDataset]:
+        if self._revoked:
+            raise ProtocolViolation(
+                f"task data of phase {self._phase} ({', '.join(t.name for t in self._tasks)}) "
+                "was read after its phase ended; keep past samples in ReplayMemory"
+            )
+        return self._datasets
+
+    # --- reads ----------------------------------------------------------------------
+    def sizes(self) -> list[int]:
+        return [d.size for d in self._check()]
+
+    def dataset(self, position: int = 0) -> OfflineDataset:
+        """A full copy of one of the handle's datasets (position within ``tasks``)."""
+        source = self._check()[position]
+        return OfflineDataset(**{k: getattr(source, k).copy() for k in source.__dataclass_fields__})
+
+    def sample(self, batch_size: int, rng: np.random.Generator, position: int = 0) -> dict[str, np.ndarray]:
+        """Transitions drawn uniformly from one of the handle's datasets (copies)."""
+        data = self._check()[position]
+        index = rng.integers(0, data.size, size=batch_size)
+        return {
+            "observations": data.observations[index],
+            "actions": data.actions[index],
+            "rewards": data.rewards[index],
+            "next_observations": data.next_observations[index],
+            "terminals": data.terminals[index],
+            "task": np.full(batch_size, self._tasks[position].index, dtype=np.int64),
+        }

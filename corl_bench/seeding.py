@@ -1,0 +1,45 @@
+"""Seeding: one home for every seed the harness uses, with disjoint streams.
+
+Offline data episodes, evaluation episodes and tuning runs draw their env seeds from
+disjoint integer ranges, so no evaluation episode ever repeats a training episode.
+"""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import torch
+
+DATA_SEED_BASE = 0                 # data episodes: [0, 10**8)
+EVAL_SEED_BASE = 10**8             # evaluation episodes: [10**8, 2 * 10**8)
+TUNING_SEED_OFFSET = 10_000        # tuning runs use run seeds >= this (evaluation seeds < it)
+_STRIDE_RUN = 10**5
+_STRIDE_TASK = 10**3
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def data_episode_seed(build_seed: int, episode: int) -> int:
+    seed = DATA_SEED_BASE + build_seed * _STRIDE_RUN + episode
+    if not DATA_SEED_BASE <= seed < EVAL_SEED_BASE:
+        raise ValueError(f"data seed {seed} leaves the data range")
+    return seed
+
+
+def eval_episode_seeds(run_seed: int, task_index: int, episodes: int) -> list[int]:
+    """The same seeds at every evaluation point of a run, so curves compare like with like."""
+    if episodes > _STRIDE_TASK:
+        raise ValueError(f"at most {_STRIDE_TASK} evaluation episodes per task")
+    start = EVAL_SEED_BASE + (run_seed % 1000) * _STRIDE_RUN + task_index * _STRIDE_TASK
+    return list(range(start, start + episodes))
+
+
+def torch_generator(seed: int) -> torch.Generator:
+    generator = torch.Generator()
+    generator.manual_seed(seed)
+    return generator

@@ -1,0 +1,13 @@
+# multitask: one BC policy trained on all tasks jointly; a non-continual reference.
+name: multitask
+description: One behavior-cloning policy trained on every task's data at once (non-continual reference, not ranked)
+include: _bc_learner.yaml
+method:
+  alignment: pad                # corl-bench default: zero-pad to the widest space (identity on CW)
+  learner: bc                   # corl-bench: the cheap MLP learner of the core harness
+  strategy: multitask           # CW "Multi-task" reference: same total budget, all data jointly
+alignment:
+  obs_width: null               # pad: null = the sequence's widest observation
+strategy: {}                    # batches are task-balanced; the optimizer carries across phases
+overrides: {}
+search_space: {}                # a reference: run with the learner's defaults, never tuned
