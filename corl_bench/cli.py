@@ -52,6 +52,7 @@ def _build_parser() -> argparse.ArgumentParser:
     build.add_argument("--preset", default="quick", help="sets the episodes per task")
     build.add_argument("--episodes", type=int, default=None, help="episodes per task (overrides the preset)")
     build.add_argument("--force", action="store_true", help="rebuild even if present")
+    build.add_argument("--no-progress", action="store_true", help="no progress bars")
     data_commands.add_parser("list", help="datasets in the local store")
     info = data_commands.add_parser("info", help="metadata of one dataset")
     info.add_argument("dataset")
@@ -60,12 +61,17 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _progress(args) -> bool:
+    """Progress bars on an interactive terminal only (logs and CI stay readable)."""
+    return not getattr(args, "no_progress", False) and sys.stderr.isatty()
+
+
 def _cmd_run(args) -> int:
     from corl_bench.experiment import execute, parse_list, parse_seeds, plan_experiment
 
     plan = plan_experiment(parse_list(args.methods, "methods"), args.seq, parse_seeds(args.seeds), args.preset,
                            args.assignments, args.out, args.device, args.task_agnostic, args.tuned)
-    outcomes = execute(plan, progress=not args.no_progress)
+    outcomes = execute(plan, progress=_progress(args))
     for outcome in outcomes:
         detail = f"({outcome.reason})" if outcome.reason else f"{outcome.timings.get('wall_time_s', 0):.1f}s"
         print(f"{outcome.method:>12} seed{outcome.seed}: {outcome.status} {detail}")
@@ -125,7 +131,8 @@ def _cmd_data(args) -> int:
 
         sequence = get_sequence(args.seq)
         episodes = args.episodes or get_preset(args.preset)["run"]["dataset_episodes"]
-        for dataset in build_sequence_data(sequence, args.quality, episodes, force=args.force):
+        for dataset in build_sequence_data(sequence, args.quality, episodes, force=args.force,
+                                           progress=_progress(args)):
             meta = store.info(dataset)
             print(f"{dataset}: {meta['episodes']} episodes, {meta['transitions']} transitions, "
                   f"success {meta['success_rate']:.2f}, return {meta['return_mean']:.1f}")

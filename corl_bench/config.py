@@ -84,10 +84,20 @@ def parse_assignments(assignments: list[str]) -> dict[str, object]:
         if not sep or not key.strip():
             raise UsageError(f"--set expects key=value, got '{item}'")
         try:
-            parsed[key.strip()] = yaml.safe_load(raw)
+            parsed[key.strip()] = _number_or_self(yaml.safe_load(raw))
         except yaml.YAMLError as err:
             raise UsageError(f"--set {key}: cannot parse value '{raw}' ({err.__class__.__name__})") from err
     return parsed
+
+
+def _number_or_self(value):
+    """YAML 1.1 reads '3e-4' as a string; a value that Python reads as a number is one."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
 
 
 def _apply(config: dict, values: dict, origin: str) -> None:

@@ -136,7 +136,8 @@ def run_method(
     write_yaml(out_dir / "config.yaml", {**config, "sequence": sequence.name, "seed": seed,
                                          "task_agnostic": task_agnostic, "datasets": dataset_ids})
     run = config["run"]
-    evaluator = Evaluator(sequence, run["eval_episodes"], run["num_envs"], seed, task_agnostic)
+    evaluator = Evaluator(sequence, run["eval_episodes"], run["num_envs"], seed, task_agnostic,
+                          progress=progress)
     count = len(sequence.tasks)
     last = np.full((count, count), np.nan)
     best = np.full((count, count), np.nan)

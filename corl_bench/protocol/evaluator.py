@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from tqdm import tqdm
 
 from corl_bench.envs import make_vector_env
 from corl_bench.paths import DATASETS_SPEC_DIR
@@ -54,6 +55,7 @@ class Evaluator:
         run_seed: int,
         task_agnostic: bool = False,
         asynchronous: bool = False,
+        progress: bool = False,
     ):
         self.sequence = sequence
         self.episodes = int(episodes)
@@ -61,6 +63,7 @@ class Evaluator:
         self.run_seed = run_seed
         self.task_agnostic = task_agnostic
         self.asynchronous = asynchronous
+        self.progress = progress
         self.references = load_reference_scores()
         self._envs: dict[int, object] = {}
         self.env_steps = 0
@@ -72,7 +75,9 @@ class Evaluator:
         return self._envs[task.index]
 
     def evaluate(self, method) -> list[TaskScore]:
-        return [self.evaluate_task(method, task) for task in self.sequence.tasks]
+        tasks = tqdm(self.sequence.tasks, desc="evaluate", unit="task", leave=False,
+                     disable=not self.progress)
+        return [self.evaluate_task(method, task) for task in tasks]
 
     def evaluate_task(self, method, task: TaskSpec) -> TaskScore:
         started = time.perf_counter()

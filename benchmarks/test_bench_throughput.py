@@ -1,0 +1,67 @@
+"""Throughput of dataset building and evaluation (run: pytest benchmarks --benchmark-only).
+
+Compare `raw_single_env` (one Meta-World env stepped with zero actions, no policy) with
+`evaluate_task` (the harness's evaluator: N parallel envs, one batched policy call per
+step, seeded resets) to see what the evaluator costs on top of the simulator. Each test
+records its env steps or transitions per second in ``extra_info``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from corl_bench.config import resolve_config
+from corl_bench.data.builders import build_metaworld_dataset
+from corl_bench.envs import make_env
+from corl_bench.methods.registry import create_method
+from corl_bench.protocol.evaluator import Evaluator
+from corl_bench.sequences import get_sequence
+
+TASK = "push-wall-v3"
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    return get_sequence("cw3")
+
+
+def _task(sequence):
+    return next(t for t in sequence.tasks if t.name == TASK)
+
+
+def test_raw_single_env(benchmark, sequence):
+    env = make_env(_task(sequence))
+    env.reset(seed=0)
+    action = np.zeros(4)
+
+    def step_episode():
+        env.reset(seed=1)
+        for _ in range(200):
+            env.step(action)
+
+    benchmark.pedantic(step_episode, rounds=5, iterations=1)
+    benchmark.extra_info["env_steps_per_second"] = 200 / benchmark.stats.stats.mean
+
+
+@pytest.mark.parametrize("num_envs", [1, 5, 10])
+def test_evaluate_task(benchmark, sequence, num_envs):
+    config = resolve_config("finetune", sequence, "quick")
+    method = create_method(config, sequence, 0)
+    evaluator = Evaluator(sequence, episodes=10, num_envs=num_envs, run_seed=0)
+    evaluator.evaluate_task(method, _task(sequence))  # env construction outside the timing
+    benchmark.pedantic(lambda: evaluator.evaluate_task(method, _task(sequence)), rounds=3, iterations=1)
+    benchmark.extra_info["env_steps_per_second"] = 10 * 200 / benchmark.stats.stats.mean
+
+
+def test_build_dataset(benchmark, sequence):
+    started = []
+
+    def build():
+        started.append(time.perf_counter())
+        build_metaworld_dataset(_task(sequence), "expert", 10, build_seed=len(started), progress=False)
+
+    benchmark.pedantic(build, rounds=2, iterations=1)
+    benchmark.extra_info["transitions_per_second"] = 10 * 200 / benchmark.stats.stats.mean

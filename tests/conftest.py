@@ -1,0 +1,38 @@
+"""Test fixtures: every test run gets private Minari and cache roots, and tiny cw3 data."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("CORL_BENCH_THREADS", "1")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_roots(tmp_path_factory):
+    root = tmp_path_factory.mktemp("corl-roots")
+    saved = {k: os.environ.get(k) for k in ("MINARI_DATASETS_PATH", "CORL_BENCH_DATA")}
+    os.environ["MINARI_DATASETS_PATH"] = str(root / "minari")
+    os.environ["CORL_BENCH_DATA"] = str(root / "cache")
+    yield root
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
+@pytest.fixture(scope="session")
+def cw3():
+    from corl_bench.sequences import get_sequence
+
+    return get_sequence("cw3")
+
+
+@pytest.fixture(scope="session")
+def cw3_smoke_data(cw3, private_roots):
+    """Dataset ids of the smoke-preset cw3 data (4 expert episodes per task), built once."""
+    from corl_bench.data.builders import ensure_sequence_data
+
+    return ensure_sequence_data(cw3, "expert", 4, progress=False)

@@ -1,0 +1,120 @@
+"""Properties of the core methods, alignment, replay memory and config resolution."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from corl_bench.config import resolve_config
+from corl_bench.errors import UsageError
+from corl_bench.methods.align import NoAlignment, PadAlignment
+from corl_bench.methods.registry import create_method
+from corl_bench.protocol.driver import load_datasets
+from corl_bench.protocol.guard import TaskData
+from corl_bench.protocol.memory import ReplayMemory
+from corl_bench.seeding import EVAL_SEED_BASE, data_episode_seed, eval_episode_seeds
+from corl_bench.sequences import get_sequence
+
+
+def _params(module):
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def _learn(method, sequence, data, index):
+    task = sequence.tasks[index]
+    handle = TaskData([task], [data[task.name]], index)
+    method.learn_task(task, handle)
+    handle.revoke()
+
+
+def test_separate_keeps_each_tasks_model_untouched_by_later_tasks(cw3, cw3_smoke_data):
+    data = load_datasets(cw3_smoke_data)
+    method = create_method(resolve_config("separate", cw3, "smoke"), cw3, 0)
+    untrained_task1 = _params(method.strategy.learner_for(1))
+    _learn(method, cw3, data, 0)
+    after_task0 = _params(method.strategy.learner_for(0))
+    assert all(torch.equal(a, b) for a, b in zip(untrained_task1, _params(method.strategy.learner_for(1))))
+    _learn(method, cw3, data, 1)
+    assert all(torch.equal(a, b) for a, b in zip(after_task0, _params(method.strategy.learner_for(0))))
+    assert method.footprint().models == 3
+
+
+def test_finetune_changes_the_shared_model(cw3, cw3_smoke_data):
+    data = load_datasets(cw3_smoke_data)
+    method = create_method(resolve_config("finetune", cw3, "smoke"), cw3, 0)
+    _learn(method, cw3, data, 0)
+    after_task0 = _params(method.strategy.learner_for(0))
+    _learn(method, cw3, data, 1)
+    assert not all(torch.equal(a, b) for a, b in zip(after_task0, _params(method.strategy.learner_for(0))))
+
+
+def test_multitask_batches_are_task_balanced(cw3, cw3_smoke_data):
+    data = load_datasets(cw3_smoke_data)
+    method = create_method(resolve_config("multitask", cw3, "smoke"), cw3, 0)
+    assert method.needs_all_data and method.reference
+    handle = TaskData(list(cw3.tasks), [data[t.name] for t in cw3.tasks], phase=0)
+    batch = method.strategy.batch(handle, np.random.default_rng(0), 30)
+    assert torch.bincount(batch["task"]).tolist() == [10, 10, 10]
+
+
+def test_pad_alignment_pads_and_masks_and_slices():
+    d4rl = get_sequence("d4rl-m")  # hopper 11/3, walker 17/6, halfcheetah 17/6
+    pad = PadAlignment(d4rl, {})
+    assert (pad.obs_dim, pad.act_dim) == (17, 6)
+    obs = pad.observations(np.ones((2, 11)), 0)
+    assert obs.shape == (2, 17) and obs[:, 11:].sum() == 0
+    actions, mask = pad.actions(np.full((2, 3), 0.5), 0)
+    assert actions.shape == (2, 6) and mask.tolist() == [[1, 1, 1, 0, 0, 0]] * 2
+    assert pad.decode_actions(np.ones((2, 6)), 0).shape == (2, 3)
+    with pytest.raises(UsageError):
+        NoAlignment(d4rl, {})
+
+
+def test_padded_action_dimensions_add_nothing_to_the_bc_loss():
+    d4rl = get_sequence("d4rl-m")
+    config = resolve_config("finetune", d4rl, "smoke")
+    method = create_method(config, d4rl, 0)
+    learner = method.strategy.learner_for(0)
+    pad = method.alignment
+    actions, mask = pad.actions(np.zeros((4, 3), dtype=np.float32), 0)
+    batch = {"observations": torch.as_tensor(pad.observations(np.zeros((4, 11)), 0)),
+             "actions": torch.as_tensor(actions), "action_mask": torch.as_tensor(mask),
+             "task": torch.zeros(4, dtype=torch.long)}
+    base = learner.loss(batch)
+    batch["actions"][:, 3:] = 100.0  # garbage in the padded dimensions
+    assert torch.equal(base, learner.loss(batch))
+
+
+def test_replay_memory_respects_its_capacity_and_counts_bytes():
+    memory = ReplayMemory(capacity=50, seed=0)
+    for start in range(0, 500, 100):
+        memory.add({"x": np.arange(start, start + 100, dtype=np.float32)[:, None]})
+    assert len(memory) == 50
+    assert memory.nbytes == 50 * 4
+    sample = memory.sample(20, np.random.default_rng(0))["x"]
+    assert sample.shape == (20, 1)
+    # reservoir sampling keeps items from every stretch of the stream, not only the first
+    kept = np.concatenate([memory.sample(200, np.random.default_rng(1))["x"].ravel()])
+    assert kept.max() >= 400 and kept.min() < 100
+    with pytest.raises(ValueError):
+        ReplayMemory(capacity=0)
+
+
+def test_config_resolution_order(cw3):
+    card = resolve_config("finetune", cw3, "quick")
+    assert card["learner"]["lr"] == 1e-3 and card["learner"]["hidden"] == [256] * 4
+    smoke = resolve_config("finetune", cw3, "smoke")
+    assert smoke["learner"]["hidden"] == [32] * 4  # the preset scales the width, not the depth
+    assert smoke["run"]["steps_per_task"] == 20
+    user = resolve_config("finetune", cw3, "smoke", ["learner.lr=3e-4", "run.steps_per_task=7"])
+    assert user["learner"]["lr"] == 3e-4 and user["run"]["steps_per_task"] == 7
+    assert user["provenance"]["set"] == {"learner.lr": 3e-4, "run.steps_per_task": 7}
+
+
+def test_seed_streams_are_disjoint():
+    data_seeds = {data_episode_seed(b, e) for b in range(3) for e in range(1000)}
+    eval_seeds = {s for r in range(3) for t in range(20) for s in eval_episode_seeds(r, t, 10)}
+    assert not data_seeds & eval_seeds
+    assert min(eval_seeds) >= EVAL_SEED_BASE
+    assert len(eval_seeds) == 3 * 20 * 10
