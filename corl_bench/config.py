@@ -16,7 +16,7 @@ from corl_bench.paths import CARDS_DIR
 from corl_bench.presets import get_preset
 from corl_bench.sequences import SequenceSpec
 
-CONFIG_SECTIONS = ("method", "alignment", "learner", "strategy", "run")
+CONFIG_SECTIONS = ("method", "alignment", "learner", "strategy", "run", "data")
 
 
 def card_names(cards_dir: Path = CARDS_DIR) -> list[str]:
@@ -124,6 +124,8 @@ def resolve_config(
     config = {section: copy.deepcopy(card.get(section) or {}) for section in CONFIG_SECTIONS}
     config["method"]["name"] = name
     config["run"] = {**copy.deepcopy(preset_spec["run"]), "quality": None, **config["run"]}
+    # where each task's data comes from: null = the dataset corl-bench builds
+    config["data"] = {"sources": {task.name: task.source for task in sequence.tasks}}
     overrides = (card.get("overrides") or {}).get(sequence.name, {})
     _apply(config, overrides, f"{name}.yaml overrides.{sequence.name}")
     if preset_spec.get("width"):

@@ -28,6 +28,7 @@ class TaskSpec:
     score: str                 # success_rate | d4rl_normalized | mean_return
     env_kwargs: dict = field(default_factory=dict, hash=False, compare=False)
     quality: str | None = None
+    source: str | None = None   # a dataset id or file named in sequences.yaml (else built)
 
     @property
     def label(self) -> str:
@@ -72,6 +73,7 @@ def _task_from(raw: dict | str, index: int, envs: dict, default_env: str | None,
     env_key = entry.pop("env", default_env)
     env = dict(envs[env_key])
     goal = entry.pop("goal", None)
+    source = entry.pop("source", None)
     name = entry.pop("name", None) or (f"goal{goal}" if goal is not None else env_key)
     kwargs = {"goal": goal} if goal is not None else {}
     return TaskSpec(
@@ -87,6 +89,7 @@ def _task_from(raw: dict | str, index: int, envs: dict, default_env: str | None,
         score=env["score"],
         env_kwargs=kwargs,
         quality=quality,
+        source=source,
     )
 
 

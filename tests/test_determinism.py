@@ -13,7 +13,7 @@ def _run(cw3, ids, data, path, method="finetune", seed=0):
 
 
 def test_same_seed_gives_identical_matrix_and_curves(cw3, cw3_smoke_data, tmp_path):
-    data = load_datasets(cw3_smoke_data)
+    data = load_datasets(cw3, cw3_smoke_data)
     first = _run(cw3, cw3_smoke_data, data, tmp_path / "a")
     second = _run(cw3, cw3_smoke_data, data, tmp_path / "b")
     assert first == second

@@ -37,7 +37,7 @@ class FutureReader(ComposedMethod):
 def _run(monkeypatch, cls, cw3, cw3_smoke_data, tmp_path):
     config = resolve_config("finetune", cw3, "smoke")
     monkeypatch.setattr(driver, "create_method", lambda cfg, seq, seed, device: cls(seq, cfg, seed, device))
-    return run_method("finetune", cw3, 0, config, load_datasets(cw3_smoke_data), cw3_smoke_data,
+    return run_method("finetune", cw3, 0, config, load_datasets(cw3, cw3_smoke_data), cw3_smoke_data,
                       tmp_path / "run", progress=False)
 
 
@@ -53,7 +53,7 @@ def test_reading_another_tasks_dataset_is_refused(monkeypatch, cw3, cw3_smoke_da
 
 
 def test_handle_reads_work_until_revoked(cw3, cw3_smoke_data):
-    data = load_datasets(cw3_smoke_data)
+    data = load_datasets(cw3, cw3_smoke_data)
     handle = TaskData([cw3.tasks[0]], [data[cw3.tasks[0].name]], phase=0)
     batch = handle.sample(8, np.random.default_rng(0))
     assert batch["observations"].shape == (8, 39)

@@ -29,7 +29,7 @@ def _learn(method, sequence, data, index):
 
 
 def test_separate_keeps_each_tasks_model_untouched_by_later_tasks(cw3, cw3_smoke_data):
-    data = load_datasets(cw3_smoke_data)
+    data = load_datasets(cw3, cw3_smoke_data)
     method = create_method(resolve_config("separate", cw3, "smoke"), cw3, 0)
     untrained_task1 = _params(method.strategy.learner_for(1))
     _learn(method, cw3, data, 0)
@@ -41,7 +41,7 @@ def test_separate_keeps_each_tasks_model_untouched_by_later_tasks(cw3, cw3_smoke
 
 
 def test_finetune_changes_the_shared_model(cw3, cw3_smoke_data):
-    data = load_datasets(cw3_smoke_data)
+    data = load_datasets(cw3, cw3_smoke_data)
     method = create_method(resolve_config("finetune", cw3, "smoke"), cw3, 0)
     _learn(method, cw3, data, 0)
     after_task0 = _params(method.strategy.learner_for(0))
@@ -50,7 +50,7 @@ def test_finetune_changes_the_shared_model(cw3, cw3_smoke_data):
 
 
 def test_multitask_batches_are_task_balanced(cw3, cw3_smoke_data):
-    data = load_datasets(cw3_smoke_data)
+    data = load_datasets(cw3, cw3_smoke_data)
     method = create_method(resolve_config("multitask", cw3, "smoke"), cw3, 0)
     assert method.needs_all_data and method.reference
     handle = TaskData(list(cw3.tasks), [data[t.name] for t in cw3.tasks], phase=0)

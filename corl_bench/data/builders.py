@@ -139,14 +139,21 @@ def build_sequence_data(
 
 
 def ensure_sequence_data(
-    sequence: SequenceSpec, quality: str | None, episodes: int, progress: bool = True, force: bool = False
+    sequence: SequenceSpec,
+    quality: str | None,
+    episodes: int,
+    progress: bool = True,
+    force: bool = False,
+    sources: dict[str, str | None] | None = None,
 ) -> dict[str, str]:
-    """Dataset id per task name, building whatever is missing (once per distinct task)."""
+    """Source per task name: the task's named source (sequences.yaml or ``--set
+    data.sources.TASK=...``) or our built dataset, building whatever is missing."""
     sequence.require_available()
     quality = quality or default_quality(sequence)
-    ids: dict[str, str] = {}
+    sources = {t.name: t.source for t in sequence.tasks} | {k: v for k, v in (sources or {}).items() if v}
+    ids: dict[str, str] = {name: source for name, source in sources.items() if source}
     missing = [t for t in {t.name: t for t in sequence.tasks}.values()
-               if force or not store.exists(task_dataset_id(t, quality, episodes))]
+               if t.name not in ids and (force or not store.exists(task_dataset_id(t, quality, episodes)))]
     bar = tqdm(total=len(missing), desc=f"datasets {sequence.name} [{quality}]", unit="task",
                disable=not progress or not missing)
     for task in sequence.tasks:

@@ -129,13 +129,21 @@ def verify(dataset: str) -> list[str]:
 
 
 def load(dataset: str) -> OfflineDataset:
-    import minari
-
+    """One of our datasets (it must carry the sidecar written by a corl-bench builder)."""
     from corl_bench.protocol.guard import check_dataset_read
 
     check_dataset_read(dataset)
     if not exists(dataset):
         raise UsageError(f"no dataset '{dataset}' under {minari_root()}; build it with `corl-bench data build`")
+    return read_minari(dataset)
+
+
+def read_minari(dataset: str) -> OfflineDataset:
+    """Any local Minari dataset (ours or, e.g., a downloaded ``mujoco/hopper/medium-v0``)."""
+    import minari
+
+    if not (dataset_path(dataset) / "data" / "metadata.json").exists():
+        raise UsageError(f"no Minari dataset '{dataset}' under {minari_root()}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         minari_dataset = minari.load_dataset(dataset)

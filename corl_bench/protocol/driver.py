@@ -24,8 +24,8 @@ import torch
 from tqdm import tqdm
 
 from corl_bench import __version__
-from corl_bench.data import store
 from corl_bench.data.dataset import OfflineDataset
+from corl_bench.data.sources import load_source
 from corl_bench.errors import UsageError
 from corl_bench.methods.base import Method
 from corl_bench.methods.registry import create_method
@@ -225,5 +225,7 @@ def _checkpoint(out_dir: Path, method: Method, task_index: int) -> None:
     atomic_write_bytes(out_dir / "checkpoints" / "last.pt", buffer.getvalue())
 
 
-def load_datasets(dataset_ids: dict[str, str]) -> dict[str, OfflineDataset]:
-    return {name: store.load(dataset) for name, dataset in dataset_ids.items()}
+def load_datasets(sequence: SequenceSpec, dataset_ids: dict[str, str]) -> dict[str, OfflineDataset]:
+    """Each distinct task's data, checked against the task's spaces."""
+    tasks = {task.name: task for task in sequence.tasks}
+    return {name: load_source(source, tasks[name]) for name, source in dataset_ids.items()}
