@@ -50,7 +50,8 @@ def _build_parser() -> argparse.ArgumentParser:
     build.add_argument("--seq", required=True)
     build.add_argument("--quality", default=None, help="expert | medium | mixed (CW)")
     build.add_argument("--preset", default="quick", help="sets the episodes per task")
-    build.add_argument("--episodes", type=int, default=None, help="episodes per task (overrides the preset)")
+    build.add_argument("--episodes", type=int, default=None, help="episodes per task, Meta-World (overrides the preset)")
+    build.add_argument("--transitions", type=int, default=None, help="transitions per task, MuJoCo (overrides the preset)")
     build.add_argument("--force", action="store_true", help="rebuild even if present")
     build.add_argument("--no-progress", action="store_true", help="no progress bars")
     data_commands.add_parser("list", help="datasets in the local store")
@@ -130,12 +131,17 @@ def _cmd_data(args) -> int:
         from corl_bench.sequences import get_sequence
 
         sequence = get_sequence(args.seq)
-        episodes = args.episodes or get_preset(args.preset)["run"]["dataset_episodes"]
-        for dataset in build_sequence_data(sequence, args.quality, episodes, force=args.force,
+        size = dict(get_preset(args.preset)["run"])
+        if args.episodes:
+            size["dataset_episodes"] = args.episodes
+        if args.transitions:
+            size["dataset_transitions"] = args.transitions
+        for dataset in build_sequence_data(sequence, args.quality, size, force=args.force,
                                            progress=_progress(args)):
             meta = store.info(dataset)
-            print(f"{dataset}: {meta['episodes']} episodes, {meta['transitions']} transitions, "
-                  f"success {meta['success_rate']:.2f}, return {meta['return_mean']:.1f}")
+            success = "" if meta.get("success_rate") is None else f", success {meta['success_rate']:.2f}"
+            print(f"{dataset}: {meta['episodes']} episodes, {meta['transitions']} transitions{success}, "
+                  f"return {meta['return_mean']:.1f}")
     elif args.data_command == "list":
         for meta in store.list_local():
             print(f"{meta['dataset_id']:<60} {meta['transitions']:>9} transitions  {meta.get('quality', '')}")

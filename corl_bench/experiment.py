@@ -86,8 +86,7 @@ def plan_experiment(
 def execute(plan: ExperimentPlan, progress: bool = True) -> list[RunOutcome]:
     first = next(iter(plan.configs.values()))["run"]
     sources = next(iter(plan.configs.values()))["data"]["sources"]
-    dataset_ids = ensure_sequence_data(plan.sequence, first["quality"], int(first["dataset_episodes"]), progress,
-                                       sources=sources)
+    dataset_ids = ensure_sequence_data(plan.sequence, first["quality"], first, progress, sources=sources)
     datasets = load_datasets(plan.sequence, dataset_ids)
     write_json(plan.out / "experiment.json", {
         "sequence": plan.sequence.name, "methods": plan.methods, "seeds": plan.seeds,

@@ -15,7 +15,8 @@ PRESETS: dict[str, dict] = {
             "eval_every": 0,          # 0: evaluate at the end of each task only
             "eval_episodes": 2,
             "num_envs": 2,
-            "dataset_episodes": 4,
+            "dataset_episodes": 4,          # Meta-World: episodes per task
+            "dataset_transitions": 2_000,   # MuJoCo / Ant-dir: transitions per task
         },
         "width": 32,
     },
@@ -26,6 +27,7 @@ PRESETS: dict[str, dict] = {
             "eval_episodes": 5,
             "num_envs": 5,
             "dataset_episodes": 50,
+            "dataset_transitions": 200_000,
         },
         "width": None,
     },
@@ -36,6 +38,7 @@ PRESETS: dict[str, dict] = {
             "eval_episodes": 10,
             "num_envs": 10,
             "dataset_episodes": 1000,
+            "dataset_transitions": 1_000_000,  # D4RL: 1M transitions for medium and expert
         },
         "width": None,
     },

@@ -35,4 +35,4 @@ def cw3_smoke_data(cw3, private_roots):
     """Dataset ids of the smoke-preset cw3 data (4 expert episodes per task), built once."""
     from corl_bench.data.builders import ensure_sequence_data
 
-    return ensure_sequence_data(cw3, "expert", 4, progress=False)
+    return ensure_sequence_data(cw3, "expert", {"dataset_episodes": 4}, progress=False)

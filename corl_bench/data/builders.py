@@ -16,7 +16,7 @@ from tqdm import tqdm
 from corl_bench import __version__
 from corl_bench.data import store
 from corl_bench.envs import make_env
-from corl_bench.errors import UsageError, unknown_choice
+from corl_bench.errors import unknown_choice
 from corl_bench.seeding import data_episode_seed
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
@@ -79,7 +79,7 @@ def build_metaworld_dataset(
 ) -> str:
     if quality not in METAWORLD_QUALITIES:
         raise unknown_choice("quality", quality, list(METAWORLD_QUALITIES))
-    dataset = store.dataset_id(task.kind, task.name, quality, episodes)
+    dataset = store.dataset_id(task.kind, task.name, quality, f"{episodes}ep")
     env = make_env(task)
     policy = scripted_policy(task.name)
     started = time.perf_counter()
@@ -123,8 +123,19 @@ def build_metaworld_dataset(
     return dataset
 
 
-def task_dataset_id(task: TaskSpec, quality: str, episodes: int) -> str:
-    return store.dataset_id(task.kind, task.name, quality, episodes)
+def task_dataset_id(task: TaskSpec, quality: str, size: dict) -> str:
+    """Our dataset id for a task: Meta-World data is sized in episodes, MuJoCo in transitions."""
+    if task.kind == "metaworld":
+        return store.dataset_id(task.kind, task.name, quality, f"{int(size['dataset_episodes'])}ep")
+    return store.dataset_id(task.kind, task.name, quality, f"{int(size['dataset_transitions'])}tr")
+
+
+def build_task_dataset(task: TaskSpec, quality: str, size: dict, progress: bool = True) -> str:
+    if task.kind == "metaworld":
+        return build_metaworld_dataset(task, quality, int(size["dataset_episodes"]), progress=progress)
+    from corl_bench.data.mujoco_builder import build_mujoco_dataset
+
+    return build_mujoco_dataset(task, quality, int(size["dataset_transitions"]), progress=progress)
 
 
 def default_quality(sequence: SequenceSpec) -> str:
@@ -132,38 +143,35 @@ def default_quality(sequence: SequenceSpec) -> str:
 
 
 def build_sequence_data(
-    sequence: SequenceSpec, quality: str | None, episodes: int, force: bool = False, progress: bool = True
+    sequence: SequenceSpec, quality: str | None, size: dict, force: bool = False, progress: bool = True
 ) -> list[str]:
     """Build each distinct task's dataset that is missing (all of them with ``force``)."""
-    return list(ensure_sequence_data(sequence, quality, episodes, progress, force).values())
+    return list(ensure_sequence_data(sequence, quality, size, progress, force).values())
 
 
 def ensure_sequence_data(
     sequence: SequenceSpec,
     quality: str | None,
-    episodes: int,
+    size: dict,
     progress: bool = True,
     force: bool = False,
     sources: dict[str, str | None] | None = None,
 ) -> dict[str, str]:
     """Source per task name: the task's named source (sequences.yaml or ``--set
-    data.sources.TASK=...``) or our built dataset, building whatever is missing."""
+    data.sources.TASK=...``) or our built dataset, building whatever is missing.
+    ``size`` holds ``dataset_episodes`` (Meta-World) and ``dataset_transitions`` (MuJoCo)."""
     sequence.require_available()
     quality = quality or default_quality(sequence)
     sources = {t.name: t.source for t in sequence.tasks} | {k: v for k, v in (sources or {}).items() if v}
     ids: dict[str, str] = {name: source for name, source in sources.items() if source}
-    missing = [t for t in {t.name: t for t in sequence.tasks}.values()
-               if t.name not in ids and (force or not store.exists(task_dataset_id(t, quality, episodes)))]
+    distinct = {t.name: t for t in sequence.tasks if t.name not in ids}
+    missing = [t for t in distinct.values() if force or not store.exists(task_dataset_id(t, quality, size))]
     bar = tqdm(total=len(missing), desc=f"datasets {sequence.name} [{quality}]", unit="task",
                disable=not progress or not missing)
-    for task in sequence.tasks:
-        if task.name in ids:
-            continue
+    for task in distinct.values():
         if task in missing:
-            if task.kind != "metaworld":
-                raise UsageError(f"no builder for {task.kind} data yet (task {task.name})")
-            build_metaworld_dataset(task, quality, episodes, progress=progress)
+            build_task_dataset(task, quality, size, progress)
             bar.update(1)
-        ids[task.name] = task_dataset_id(task, quality, episodes)
+        ids[task.name] = task_dataset_id(task, quality, size)
     bar.close()
-    return ids
+    return {task.name: ids[task.name] for task in sequence.tasks}

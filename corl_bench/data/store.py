@@ -25,8 +25,9 @@ SIDECAR = "corl_bench.json"
 CHECKSUMMED = ("main_data.hdf5", "metadata.json")
 
 
-def dataset_id(kind: str, task_name: str, quality: str, episodes: int, version: int = 0) -> str:
-    return f"{MINARI_NAMESPACE}/{kind}/{task_name}/{quality}-{episodes}ep-v{version}"
+def dataset_id(kind: str, task_name: str, quality: str, size: str, version: int = 0) -> str:
+    """``size`` says how big: ``50ep`` (episodes) or ``200000tr`` (transitions)."""
+    return f"{MINARI_NAMESPACE}/{kind}/{task_name}/{quality}-{size}-v{version}"
 
 
 def dataset_path(dataset: str) -> Path:

@@ -16,6 +16,8 @@ def make_env(task: TaskSpec) -> gym.Env:
         return MetaWorldTask(task.name, max_episode_steps=task.episode_length)
     if task.kind == "mujoco":
         return gym.make(task.env_id, max_episode_steps=task.episode_length)
+    if task.kind == "antdir":
+        return gym.make(task.env_id, goal=task.env_kwargs["goal"], max_episode_steps=task.episode_length)
     raise ValueError(f"no env factory for kind '{task.kind}' (task {task.name})")
 
 

@@ -75,7 +75,9 @@ class AntDirEnv(AntEnv):
             **kwargs,
         )
         # AntEnv recorded its own arguments for pickling/copying; record ours instead.
-        utils.EzPickle.__init__(self, goal=goal, angle=None if goal is not None else angle, **kwargs)
+        utils.EzPickle.__init__(
+            self, goal=goal, angle=None if goal is not None else angle, **kwargs
+        )
 
     # -- goal ---------------------------------------------------------------------------
     def _set_angle(self, angle: float) -> None:
@@ -204,7 +206,9 @@ class AntDirGoalConditioned(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
-            self._goal_rng = np.random.default_rng(np.random.SeedSequence([int(seed), self._SEED_SALT]))
+            self._goal_rng = np.random.default_rng(
+                np.random.SeedSequence([int(seed), self._SEED_SALT])
+            )
         options = dict(options or {})
         angle = options.pop("angle", None)
         angle = self._sample_angle() if angle is None else float(angle)
@@ -218,11 +222,7 @@ class AntDirGoalConditioned(gym.Wrapper):
 
 
 def register_envs() -> None:
-    """Register the Ant-dir ids with gymnasium (idempotent)."""
-    specs = {
-        ANTDIR_ID: "corl_bench.envs.antdir:AntDirEnv",
-        ANTDIR_GOAL_CONDITIONED_ID: "corl_bench.envs.antdir:AntDirGoalConditioned",
-    }
-    for env_id, entry_point in specs.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=EPISODE_STEPS)
+    """Register the Ant-dir ids with gymnasium (idempotent); see envs/registration.py."""
+    from corl_bench.envs.registration import register_envs as _register
+
+    _register()

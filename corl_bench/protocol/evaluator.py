@@ -16,6 +16,7 @@ import yaml
 from tqdm import tqdm
 
 from corl_bench.envs import make_vector_env
+from corl_bench.envs.rollout import run_episodes
 from corl_bench.paths import DATASETS_SPEC_DIR
 from corl_bench.seeding import eval_episode_seeds
 from corl_bench.sequences import SequenceSpec, TaskSpec
@@ -81,47 +82,20 @@ class Evaluator:
 
     def evaluate_task(self, method, task: TaskSpec) -> TaskScore:
         started = time.perf_counter()
-        venv = self._venv(task)
-        n = venv.num_envs
-        queue = eval_episode_seeds(self.run_seed, task.index, self.episodes)
-        first = [queue.pop(0) if queue else None for _ in range(n)]
-        active = np.array([s is not None for s in first])
-        observations, _ = venv.reset(seed=[s if s is not None else 0 for s in first])
-        episode_return = np.zeros(n)
-        episode_success = np.zeros(n, dtype=bool)
-        returns: list[float] = []
-        successes: list[bool] = []
-        low, high = venv.single_action_space.low, venv.single_action_space.high
         task_id = None if self.task_agnostic else task.index
-        while active.any():
-            actions = np.asarray(method.act(observations, task_id), dtype=np.float64)
-            actions = np.clip(actions[:, : task.act_dim], low, high)
-            observations, rewards, terminated, truncated, infos = venv.step(actions)
-            self.env_steps += int(active.sum())
-            episode_return += np.where(active, rewards, 0.0)
-            if "success" in infos:
-                episode_success |= active & (np.asarray(infos["success"], dtype=float) >= 1.0)
-            done = np.logical_or(terminated, truncated)
-            if not done.any():
-                continue
-            seeds = [0] * n
-            for i in np.flatnonzero(done):
-                if active[i]:
-                    returns.append(float(episode_return[i]))
-                    successes.append(bool(episode_success[i]))
-                if queue:
-                    seeds[i] = queue.pop(0)
-                    active[i] = True
-                else:
-                    active[i] = False  # idle: reset only so the vector env may step again
-                episode_return[i], episode_success[i] = 0.0, False
-            observations, _ = venv.reset(seed=seeds, options={"reset_mask": done})
+
+        def act(observations, _rngs):  # the method's actions are deterministic
+            return np.asarray(method.act(observations, task_id))[:, : task.act_dim]
+
+        episodes = run_episodes(self._venv(task), act, eval_episode_seeds(self.run_seed, task.index, self.episodes))
+        self.env_steps += sum(e.length for e in episodes)
         self.seconds += time.perf_counter() - started
-        returns_array, success_array = np.array(returns), np.array(successes, dtype=float)
+        returns = np.array([e.episode_return for e in sorted(episodes, key=lambda e: e.seed)])
+        successes = np.array([e.success for e in sorted(episodes, key=lambda e: e.seed)], dtype=float)
         return TaskScore(
-            score=score_episodes(task, returns_array, success_array, self.references),
-            mean_return=float(returns_array.mean()),
-            episodes=len(returns),
+            score=score_episodes(task, returns, successes, self.references),
+            mean_return=float(returns.mean()),
+            episodes=len(episodes),
         )
 
     @property

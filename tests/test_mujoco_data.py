@@ -1,0 +1,105 @@
+"""D4RL-style MuJoCo datasets from behavior snapshots: levels, replay plans, builds."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from corl_bench.data import store
+from corl_bench.data.behavior import SNAPSHOT_FORMAT, BehaviorActor, load_behavior_policy
+from corl_bench.data.mujoco_builder import (
+    MUJOCO_QUALITIES,
+    build_mujoco_dataset,
+    export_behavior,
+    plan_segments,
+    read_levels,
+)
+from corl_bench.errors import UsageError
+from corl_bench.sequences import get_sequence
+
+
+def _fake_run(work_dir, returns, env_id="Hopper-v5", obs_dim=11, act_dim=3, every=10_000):
+    """A training run's snapshots: small random actors with made-up evaluation returns."""
+    snapshots = work_dir / "snapshots"
+    snapshots.mkdir(parents=True)
+    for k, mean in enumerate(returns, start=1):
+        meta = {"format": SNAPSHOT_FORMAT, "env_id": env_id, "obs_dim": obs_dim, "act_dim": act_dim,
+                "action_low": [-1.0] * act_dim, "action_high": [1.0] * act_dim,
+                "architecture": {"hidden_sizes": [16, 16], "activation": "relu", "log_std_min": -20.0,
+                                 "log_std_max": 2.0},
+                "sac_hyperparameters": {"learning_starts": every}, "step": k * every,
+                "eval_return_mean": mean, "eval_return_std": 1.0}
+        torch.manual_seed(k)
+        actor = BehaviorActor.from_metadata(meta)
+        torch.save(actor.state_dict(), snapshots / f"step_{k * every}.pt")
+        (snapshots / f"step_{k * every}.json").write_text(json.dumps(meta))
+    return work_dir
+
+
+@pytest.fixture()
+def behavior_root(tmp_path):
+    run = _fake_run(tmp_path / "run", returns=[10.0, 300.0, 600.0, 1000.0, 900.0])
+    root = tmp_path / "behavior"
+    export_behavior(run, "Hopper-v5", root)
+    return root
+
+
+def test_export_picks_expert_and_a_third_of_it_as_medium(behavior_root):
+    levels, snapshot_dir = read_levels("Hopper-v5", behavior_root)
+    assert levels["expert"] == "step_40000.pt"       # best return, 1000
+    assert levels["medium"] == "step_20000.pt"       # 300 is the closest to 1000 / 3
+    assert len(levels["snapshots"]) == 5 and all(len(s["sha256"]) == 64 for s in levels["snapshots"])
+    actor = load_behavior_policy(snapshot_dir / "step_40000.pt")
+    assert actor.act(np.zeros((2, 11)), deterministic=True).shape == (2, 3)
+
+
+def test_replay_plans_follow_the_training_steps(behavior_root):
+    levels, _ = read_levels("Hopper-v5", behavior_root)
+    # medium at 20k: warm-up [0, 10k) random, [10k, 20k) by the 10k snapshot: half each
+    medium_replay = plan_segments(levels, "medium-replay", 1000)
+    assert [(s.policy, s.transitions) for s in medium_replay] == [(None, 500), ("step_10000.pt", 500)]
+    # full replay to 50k: random 10k, then 10k each for the 10k, 20k, 30k and 40k snapshots
+    full = plan_segments(levels, "full-replay", 1000)
+    assert [s.policy for s in full] == [None, "step_10000.pt", "step_20000.pt", "step_30000.pt",
+                                        "step_40000.pt"]
+    assert [s.transitions for s in full] == [200] * 5
+    medium_expert = plan_segments(levels, "medium-expert", 1001)
+    assert [(s.policy, s.transitions) for s in medium_expert] == [("step_20000.pt", 500), ("step_40000.pt", 501)]
+    with pytest.raises(UsageError):
+        plan_segments(levels, "mediocre", 10)
+
+
+@pytest.mark.parametrize("quality", ["random", "medium-expert", "full-replay"])
+def test_builds_have_the_requested_size_and_record_their_policies(behavior_root, quality):
+    hopper = get_sequence("d4rl-m").tasks[0]
+    dataset = build_mujoco_dataset(hopper, quality, 300, num_envs=3, root=behavior_root, progress=False)
+    data = store.load(dataset)
+    assert data.size == 300 and data.observations.shape[1] == 11 and data.actions.shape[1] == 3
+    meta = store.info(dataset)
+    assert meta["quality"] == quality and meta["transitions"] == 300
+    assert sum(s["transitions"] for s in meta["segments"]) == 300
+    for segment in meta["segments"]:
+        assert (segment["sha256"] is None) == (segment["policy"] is None)
+    assert store.verify(dataset) == []
+    # every episode ends in a termination or a truncation, including the ones cut at the budget
+    ends = data.episode_starts + data.episode_lengths - 1
+    assert np.all(data.terminals[ends] | data.timeouts[ends])
+
+
+def test_a_build_is_a_pure_function_of_its_seed(behavior_root):
+    hopper = get_sequence("d4rl-m").tasks[0]
+    first = store.load(build_mujoco_dataset(hopper, "medium", 200, num_envs=2, root=behavior_root, progress=False))
+    again = store.load(build_mujoco_dataset(hopper, "medium", 200, num_envs=2, root=behavior_root, progress=False))
+    assert np.array_equal(first.actions, again.actions) and np.array_equal(first.observations, again.observations)
+
+
+def test_every_quality_is_known():
+    assert set(MUJOCO_QUALITIES) == {"random", "medium", "expert", "medium-expert", "medium-replay", "full-replay"}
+
+
+def test_missing_behavior_policy_is_one_line(tmp_path):
+    with pytest.raises(UsageError, match="no shipped behavior policy"):
+        read_levels("Walker2d-v5", tmp_path)
