@@ -54,6 +54,15 @@ def _build_parser() -> argparse.ArgumentParser:
     build.add_argument("--transitions", type=int, default=None, help="transitions per task, MuJoCo (overrides the preset)")
     build.add_argument("--force", action="store_true", help="rebuild even if present")
     build.add_argument("--no-progress", action="store_true", help="no progress bars")
+    train = data_commands.add_parser("train-behavior", help="train (or resume) a SAC behavior policy")
+    train.add_argument("env", help="Hopper-v5 | Walker2d-v5 | HalfCheetah-v5 | AntDirGoalConditioned-v0")
+    train.add_argument("--steps", type=int, required=True, help="total env steps (resumes if begun)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--snapshot-every", type=int, default=10_000)
+    train.add_argument("--work-dir", type=Path, default=None, help="default: $CORL_BENCH_DATA/behavior/ENV")
+    export = data_commands.add_parser("export-behavior", help="ship a run's snapshots to datasets/behavior/")
+    export.add_argument("env")
+    export.add_argument("--work-dir", type=Path, default=None)
     data_commands.add_parser("list", help="datasets in the local store")
     info = data_commands.add_parser("info", help="metadata of one dataset")
     info.add_argument("dataset")
@@ -102,12 +111,15 @@ def _cmd_list(args) -> int:
             kind = "reference" if d["reference"] else "continual"
             print(f"{name:<14}{d['alignment']:<11}{d['learner']:<9}{d['strategy']:<11}{kind:<11}{d['description']}")
     elif args.what in ("seqs", "sequences"):
+        from corl_bench.data.builders import missing_inputs
         from corl_bench.sequences import get_sequence, sequence_names
 
         for name in sequence_names():
             seq = get_sequence(name)
-            state = "pending: " + seq.pending if seq.pending else f"{len(seq.tasks)} tasks"
-            print(f"{name:<26}{state:<12.80}  {seq.description}")
+            lacking = missing_inputs(seq)
+            print(f"{name:<26}{len(seq.tasks):>3} tasks  {seq.description}")
+            if lacking:
+                print(f"{'':<26}  pending: {lacking}")
     else:
         raise unknown_choice("list target", args.what, ["methods", "seqs"])
     return 0
@@ -142,6 +154,8 @@ def _cmd_data(args) -> int:
             success = "" if meta.get("success_rate") is None else f", success {meta['success_rate']:.2f}"
             print(f"{dataset}: {meta['episodes']} episodes, {meta['transitions']} transitions{success}, "
                   f"return {meta['return_mean']:.1f}")
+    elif args.data_command in ("train-behavior", "export-behavior"):
+        return _behavior(args)
     elif args.data_command == "list":
         for meta in store.list_local():
             print(f"{meta['dataset_id']:<60} {meta['transitions']:>9} transitions  {meta.get('quality', '')}")
@@ -159,6 +173,32 @@ def _cmd_data(args) -> int:
         return 1 if failed else 0
     else:
         raise unknown_choice("data action", str(args.data_command), ["build", "list", "info", "verify"])
+    return 0
+
+
+BEHAVIOR_ENVS = {"Hopper-v5": "Hopper-v5", "Walker2d-v5": "Walker2d-v5", "HalfCheetah-v5": "HalfCheetah-v5",
+                 "AntDirGoalConditioned-v0": "corl_bench/AntDirGoalConditioned-v0"}
+
+
+def _behavior(args) -> int:
+    from corl_bench.paths import cache_root
+
+    if args.env not in BEHAVIOR_ENVS:
+        raise unknown_choice("behavior env", args.env, list(BEHAVIOR_ENVS))
+    work_dir = args.work_dir or cache_root() / "behavior" / args.env
+    if args.data_command == "train-behavior":
+        import torch
+
+        from corl_bench.data.behavior import train_behavior
+
+        torch.set_num_threads(1)  # SAC's 256x256 updates: one thread is fastest here
+        train_behavior(BEHAVIOR_ENVS[args.env], args.steps, work_dir, seed=args.seed,
+                       snapshot_every=args.snapshot_every, progress=True)
+        print(f"snapshots: {work_dir / 'snapshots'}")
+        return 0
+    from corl_bench.data.mujoco_builder import export_behavior
+
+    print(f"exported: {export_behavior(work_dir, args.env)}")
     return 0
 
 

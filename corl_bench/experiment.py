@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from corl_bench.config import resolve_config
-from corl_bench.data.builders import ensure_sequence_data
+from corl_bench.data.builders import ensure_sequence_data, missing_inputs
 from corl_bench.errors import UsageError
 from corl_bench.methods.registry import create_method, method_names
 from corl_bench.protocol.driver import RunOutcome, load_datasets, run_method
@@ -74,6 +74,9 @@ def plan_experiment(
     if methods == ["all"]:
         methods = method_names()
     configs = {name: resolve_config(name, sequence, preset, assignments, tuned) for name in methods}
+    lacking = missing_inputs(sequence, next(iter(configs.values()))["data"]["sources"])
+    if lacking:
+        raise UsageError(f"sequence '{sequence.name}' cannot run here yet: {lacking}")
     device = resolve_device(device)
     if task_agnostic:
         for name, config in configs.items():

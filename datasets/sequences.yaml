@@ -69,29 +69,23 @@ sequences:
     aliases: [d4rl]
     quality: medium
     tasks: [{env: hopper}, {env: walker2d}, {env: halfcheetah}]
-    pending: offline D4RL-style datasets are built by the datasets issue (#3), not yet in this version
   d4rl-mr:
     description: Hopper -> Walker2d -> HalfCheetah, medium-replay quality
     quality: medium-replay
     tasks: [{env: hopper}, {env: walker2d}, {env: halfcheetah}]
-    pending: offline D4RL-style datasets are built by the datasets issue (#3), not yet in this version
   d4rl-me:
     description: Hopper -> Walker2d -> HalfCheetah, medium-expert quality
     quality: medium-expert
     tasks: [{env: hopper}, {env: walker2d}, {env: halfcheetah}]
-    pending: offline D4RL-style datasets are built by the datasets issue (#3), not yet in this version
   d4rl-fr:
     description: Hopper -> Walker2d -> HalfCheetah, full-replay quality
     quality: full-replay
     tasks: [{env: hopper}, {env: walker2d}, {env: halfcheetah}]
-    pending: offline D4RL-style datasets are built by the datasets issue (#3), not yet in this version
   antdir-4-18-26-34-42-49:
     description: Ant-dir goals 4, 18, 26, 34, 42, 49 (Prompt-DT angles)
     env: antdir
     tasks: [{goal: 4}, {goal: 18}, {goal: 26}, {goal: 34}, {goal: 42}, {goal: 49}]
-    pending: the Ant-dir env and its datasets come with the datasets issue (#3), not yet in this version
   antdir-10-15-19-25:
     description: Ant-dir goals 10, 15, 19, 25 (Prompt-DT angles)
     env: antdir
     tasks: [{goal: 10}, {goal: 15}, {goal: 19}, {goal: 25}]
-    pending: the Ant-dir env and its datasets come with the datasets issue (#3), not yet in this version

@@ -25,7 +25,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
          "unknown key (in --set) 'learner.lrr'; valid: learner.lr"),
         (["run", "--methods", "finetune", "--seq", "cw3", "--set", "novalue"], "--set expects key=value"),
         (["run", "--methods", "finetune", "--seq", "cw3", "--seeds", "a,b"], "--seeds expects integers"),
-        (["run", "--methods", "finetune", "--seq", "d4rl"], "declared but not runnable yet"),
+        (["run", "--methods", "finetune", "--seq", "d4rl"], "no shipped behavior policy for HalfCheetah-v5"),
         (["run", "--methods", "separate", "--seq", "cw3", "--task-agnostic"], "needs the task id"),
         (["show", "method", "ewcc"], "unknown method 'ewcc'"),
         (["list", "things"], "unknown list target 'things'"),

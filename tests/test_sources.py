@@ -88,3 +88,28 @@ def test_a_minari_dataset_written_by_minari_itself(hopper):
     assert np.allclose(data.episode_returns(), 5.0)
     with pytest.raises(UsageError, match="no Minari dataset"):
         load_source("someone/hopper/absent-v0", hopper)
+
+
+def test_a_d4rl_sequence_runs_on_user_files(tmp_path):
+    """d4rl-m end to end (different spaces per task, padding) on D4RL-schema files given with --set."""
+    from corl_bench.cli import main
+
+    sets = []
+    for name, (obs_dim, act_dim) in {"hopper": (11, 3), "walker2d": (17, 6), "halfcheetah": (17, 6)}.items():
+        path = tmp_path / f"{name}.hdf5"
+        rng = np.random.default_rng(obs_dim)
+        with h5py.File(path, "w") as handle:
+            handle["observations"] = rng.standard_normal((50, obs_dim)).astype(np.float32)
+            handle["actions"] = rng.uniform(-1, 1, (50, act_dim)).astype(np.float32)
+            handle["rewards"] = rng.standard_normal(50).astype(np.float32)
+            handle["terminals"] = np.zeros(50, dtype=bool)
+            handle["timeouts"] = (np.arange(50) % 25 == 24)
+        sets += ["--set", f"data.sources.{name}={path}"]
+    out = tmp_path / "exp"
+    code = main(["run", "--methods", "finetune", "--seq", "d4rl", "--preset", "smoke", "--out", str(out),
+                 "--no-progress", "--set", "run.eval_episodes=1", *sets])
+    assert code == 0
+    matrix = (out / "d4rl-m" / "finetune" / "seed0" / "matrix.csv").read_text().splitlines()
+    assert matrix[0] == "kind,after_task,0:hopper,1:walker2d,2:halfcheetah"
+    assert main(["run", "--methods", "finetune", "--seq", "d4rl", "--preset", "smoke", "--out", str(out),
+                 "--set", "data.sources.ant=/x.hdf5"]) == 2

@@ -138,6 +138,19 @@ def build_task_dataset(task: TaskSpec, quality: str, size: dict, progress: bool 
     return build_mujoco_dataset(task, quality, int(size["dataset_transitions"]), progress=progress)
 
 
+def missing_inputs(sequence: SequenceSpec, sources: dict | None = None) -> str | None:
+    """Why a sequence's data cannot be built here yet (None when it can)."""
+    from corl_bench.data.mujoco_builder import behavior_name, behavior_root
+
+    sources = sources or {}
+    lacking = sorted({behavior_name(t) for t in sequence.tasks
+                      if t.kind != "metaworld" and not (t.source or sources.get(t.name))
+                      and not (behavior_root() / behavior_name(t) / "levels.json").exists()})
+    if lacking:
+        return f"no shipped behavior policy for {', '.join(lacking)} (datasets/behavior/); name a source per task"
+    return None
+
+
 def default_quality(sequence: SequenceSpec) -> str:
     return sequence.tasks[0].quality or "expert"
 
