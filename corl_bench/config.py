@@ -132,6 +132,9 @@ def resolve_config(
         config["learner"] = learner_class(config["method"]["learner"]).scale_width(
             config["learner"], preset_spec["width"]
         )
+    # the card's own preset section: how this method scales (e.g. a tiny U-Net for smoke)
+    card_preset = (card.get("presets") or {}).get(preset, {})
+    _apply(config, card_preset, f"{name}.yaml presets.{preset}")
     tuned_values = {}
     if tuned:
         tuned_values = ((card.get("tuned") or {}).get(sequence.name) or {}).get("values", {})
@@ -142,6 +145,7 @@ def resolve_config(
         "card": str(card_path(name, cards_dir).name),
         "sequence_overrides": overrides,
         "preset": preset,
+        "card_preset": card_preset,
         "tuned": tuned_values,
         "set": user,
     }

@@ -34,6 +34,20 @@ class OfflineDataset:
     def episode_returns(self) -> np.ndarray:
         return np.add.reduceat(self.rewards, self.episode_starts) if self.size else np.zeros(0)
 
+    def returns_to_go(self, discount: float = 1.0) -> np.ndarray:
+        """Per transition: sum_{k >= t} discount^(k - t) r_k to the end of its episode."""
+        rtg = np.zeros(self.size, dtype=np.float64)
+        for start, length in zip(self.episode_starts, self.episode_lengths):
+            running = 0.0
+            for t in range(start + length - 1, start - 1, -1):
+                running = float(self.rewards[t]) + discount * running
+                rtg[t] = running
+        return rtg
+
+    def episode_index(self) -> np.ndarray:
+        """The episode number of every transition."""
+        return np.repeat(np.arange(self.num_episodes), self.episode_lengths)
+
     def first_episodes(self, count: int) -> OfflineDataset:
         """The dataset restricted to its first ``count`` episodes (deterministic subsampling)."""
         count = min(count, self.num_episodes)

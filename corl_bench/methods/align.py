@@ -8,7 +8,9 @@ padded action dimensions are masked out of every loss). QSA (``vq``) comes with 
 from __future__ import annotations
 
 import numpy as np
+import torch
 
+from corl_bench.data.normalize import GaussianNormalizer
 from corl_bench.errors import UsageError
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
@@ -19,6 +21,17 @@ class Alignment:
     def __init__(self, sequence: SequenceSpec, config: dict):
         self.sequence = sequence
         self.config = config
+        self.normalizers: dict[int, GaussianNormalizer] = {}
+
+    def _fit_normalizer(self, task: TaskSpec, data) -> None:
+        """Per-task observation statistics, from the task's own data (``normalize: true``)."""
+        if self.config.get("normalize", False):
+            self.normalizers[task.index] = GaussianNormalizer.fit(data.arrays()["observations"])
+
+    def _normalized(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
+        observations = np.asarray(observations, dtype=np.float32)
+        normalizer = self.normalizers.get(task_id) if task_id is not None else None
+        return normalizer.normalize(observations) if normalizer is not None else observations
 
     @property
     def obs_dim(self) -> int:
@@ -30,6 +43,7 @@ class Alignment:
 
     def fit(self, task: TaskSpec, data) -> None:
         """Learn whatever the alignment needs for ``task`` inside that task's phase."""
+        self._fit_normalizer(task, data)
 
     def observations(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
         raise NotImplementedError
@@ -42,10 +56,10 @@ class Alignment:
         raise NotImplementedError
 
     def state_dict(self) -> dict:
-        return {}
+        return {"normalizers": {k: n.state_dict() for k, n in self.normalizers.items()}}
 
     def load_state_dict(self, state: dict) -> None:
-        """Stateless alignments have nothing to restore."""
+        self.normalizers = {k: GaussianNormalizer.from_state(v) for k, v in state.get("normalizers", {}).items()}
 
     def parameters(self) -> int:
         return 0
@@ -70,7 +84,7 @@ class NoAlignment(Alignment):
         return self.sequence.tasks[0].act_dim
 
     def observations(self, observations, task_id):
-        return np.asarray(observations, dtype=np.float32)
+        return self._normalized(observations, task_id)
 
     def actions(self, actions, task_id):
         actions = np.asarray(actions, dtype=np.float32)
@@ -92,7 +106,7 @@ class PadAlignment(Alignment):
         return self.sequence.max_act_dim
 
     def observations(self, observations, task_id):
-        observations = np.asarray(observations, dtype=np.float32)
+        observations = self._normalized(observations, task_id)
         width = observations.shape[-1]
         if width > self.obs_dim:
             raise ValueError(f"observation width {width} exceeds the padded width {self.obs_dim}")
@@ -115,4 +129,83 @@ class PadAlignment(Alignment):
         return aligned[..., : self.sequence.tasks[task_id].act_dim]
 
 
-ALIGNMENTS = {"none": NoAlignment, "pad": PadAlignment}
+class VQAlignment(Alignment):
+    """QSA (VQ-CD): per-task VQ encoders map every task's states and actions to shared
+    latent spaces; trained inside the task's phase on its data only. Latents are divided by
+    the codebook norm bound rho, so the learner sees values in [-1, 1]."""
+
+    name = "vq"
+
+    def __init__(self, sequence: SequenceSpec, config: dict):
+        super().__init__(sequence, {"normalize": True, **config})
+        from corl_bench.methods.vq import DEFAULT_CONFIG, QSA
+
+        self.qsa = QSA.from_config({k: v for k, v in config.items() if k in DEFAULT_CONFIG and k != "steps"})
+        self.rho = float(config.get("rho", 3.0))
+
+    @property
+    def obs_dim(self) -> int:
+        return self.qsa.aligned_obs_dim
+
+    @property
+    def act_dim(self) -> int:
+        return self.qsa.aligned_act_dim
+
+    def fit(self, task: TaskSpec, data) -> None:
+        self._fit_normalizer(task, data)
+        seed = int(self.config.get("seed", 0)) * 7919 + task.index
+        rng = np.random.default_rng(seed)
+
+        def sample(batch_size):
+            batch = data.sample(batch_size, rng)
+            return self._normalized(batch["observations"], task.index), batch["actions"]
+
+        steps = int(self.config.get("steps") or max(1, int(self.config["_steps_per_task"] * float(
+            self.config.get("steps_ratio", 0.2)))))
+        self.last_fit = self.qsa.fit_task(task.index, sample, steps=steps,
+                                          generator=torch.Generator().manual_seed(seed))
+
+    def _fitted(self, task_id: int) -> bool:
+        return self.qsa.has_task(task_id) and bool(self.qsa.fitted[task_id])
+
+    def _require(self, task_id: int | None) -> int:
+        if task_id is None:
+            raise ValueError("QSA needs the task id: each task has its own encoder")
+        return int(task_id)
+
+    def observations(self, observations, task_id):
+        task_id = self._require(task_id)
+        normalized = self._normalized(observations, task_id)
+        flat = normalized.reshape(-1, normalized.shape[-1])
+        if not self._fitted(task_id):  # unseen task: no encoder yet
+            return np.zeros((*normalized.shape[:-1], self.obs_dim), dtype=np.float32)
+        latent = self.qsa.encode_state(task_id, flat)
+        latent = latent.cpu().numpy() if isinstance(latent, torch.Tensor) else np.asarray(latent)
+        return (latent / self.rho).reshape(*normalized.shape[:-1], self.obs_dim).astype(np.float32)
+
+    def actions(self, actions, task_id):
+        task_id = self._require(task_id)
+        latent = self.qsa.encode_action(task_id, np.asarray(actions, dtype=np.float32))
+        latent = latent.cpu().numpy() if isinstance(latent, torch.Tensor) else np.asarray(latent)
+        latent = (latent / self.rho).astype(np.float32)
+        return latent, np.ones_like(latent)
+
+    def decode_actions(self, aligned, task_id):
+        task_id = self._require(task_id)
+        if not self._fitted(task_id):
+            return np.zeros((len(aligned), self.sequence.tasks[task_id].act_dim), dtype=np.float32)
+        decoded = self.qsa.decode_action(task_id, np.asarray(aligned, dtype=np.float32) * self.rho)
+        return decoded.cpu().numpy() if isinstance(decoded, torch.Tensor) else np.asarray(decoded)
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "qsa": self.qsa.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.qsa.load_state_dict(state["qsa"])
+
+    def parameters(self) -> int:
+        return int(self.qsa.parameter_count())
+
+
+ALIGNMENTS = {"none": NoAlignment, "pad": PadAlignment, "vq": VQAlignment}

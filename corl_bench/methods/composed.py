@@ -11,8 +11,7 @@ import torch
 
 from corl_bench.methods.align import ALIGNMENTS
 from corl_bench.methods.base import Footprint, Method
-from corl_bench.methods.learners.bc import LEARNERS
-from corl_bench.methods.strategies.basic import STRATEGIES
+from corl_bench.methods.registry import learner_class, strategy_class
 from corl_bench.protocol.guard import TaskData
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
@@ -22,10 +21,12 @@ class ComposedMethod(Method):
         super().__init__(sequence, config, seed, device)
         parts = config["method"]
         self.name = parts["name"]
-        self.alignment = ALIGNMENTS[parts["alignment"]](sequence, config.get("alignment", {}))
-        self.learner_cls = LEARNERS[parts["learner"]]
+        alignment_config = {**config.get("alignment", {}), "seed": seed,
+                            "_steps_per_task": int(config["run"]["steps_per_task"])}
+        self.alignment = ALIGNMENTS[parts["alignment"]](sequence, alignment_config)
+        self.learner_cls = learner_class(parts["learner"])
         self.learner_config = config.get("learner", {})
-        self.strategy = STRATEGIES[parts["strategy"]](self, config.get("strategy", {}))
+        self.strategy = strategy_class(parts["strategy"])(self, config.get("strategy", {}))
         self.needs_all_data = self.strategy.needs_all_data
         self.reference = self.strategy.reference
         self.rng = np.random.default_rng(seed)
@@ -50,16 +51,29 @@ class ComposedMethod(Method):
         self.optimizer = torch.optim.Adam(learner.parameters(), lr=float(self.learner_config.get("lr", 1e-3)))
 
     def aligned_batch(self, data: TaskData, rng: np.random.Generator, batch_size: int, position: int):
-        raw = data.sample(batch_size, rng, position=position)
-        task_id = int(raw["task"][0])
-        actions, mask = self.alignment.actions(raw["actions"], task_id)
+        """A training batch in the aligned space: transitions, or state windows for
+        sequence learners (``batch_kind = "windows"``)."""
         device = self.device
-        return {
-            "observations": torch.as_tensor(self.alignment.observations(raw["observations"], task_id), device=device),
-            "actions": torch.as_tensor(actions, device=device),
-            "action_mask": torch.as_tensor(mask, device=device),
-            "task": torch.as_tensor(raw["task"], device=device),
+        align = self.alignment
+        if getattr(self.learner_cls, "batch_kind", "transitions") == "windows":
+            raw = data.sample_windows(batch_size, int(self.learner_config.get("horizon", 8)), rng, position,
+                                      float(self.learner_config.get("discount", 1.0)))
+        else:
+            raw = data.sample(batch_size, rng, position=position)
+        task_id = int(raw["task"][0])
+        actions, mask = align.actions(raw["actions"], task_id)
+        batch = {
+            "observations": align.observations(raw["observations"], task_id),
+            "actions": actions,
+            "action_mask": mask,
+            "task": raw["task"],
         }
+        if "window" in raw:
+            batch["window"] = align.observations(raw["window"], task_id)
+            batch["obs"] = batch["observations"]
+            batch["next_obs"] = align.observations(raw["next_observations"], task_id)
+            batch["returns"] = raw["returns"]
+        return {key: torch.as_tensor(value, device=device) for key, value in batch.items()}
 
     # the Method contract -----------------------------------------------------------------
     def begin_task(self, task: TaskSpec, data: TaskData) -> int:
@@ -83,6 +97,9 @@ class ComposedMethod(Method):
             if grad_clip:
                 torch.nn.utils.clip_grad_norm_(learner.parameters(), float(grad_clip))
             self.optimizer.step()
+            if hasattr(learner, "after_step"):
+                learner.after_step()  # EMA
+            self.strategy.after_step(learner)
             total += float(loss.detach())
             if not np.isfinite(total):
                 raise FloatingPointError(f"loss became {total} while training {self._task.name}")
@@ -100,7 +117,10 @@ class ComposedMethod(Method):
         task = None
         if learner.needs_task_id:
             task = torch.full((aligned.shape[0],), int(task_id), dtype=torch.long, device=self.device)
-        actions = learner.predict(aligned, task).cpu().numpy()
+        # sampling learners draw from a generator fixed per (seed, task): actions are a pure
+        # function of the observation, whatever was evaluated before
+        generator = torch.Generator(device=self.device).manual_seed(self.seed * 1009 + (task_id or 0))
+        actions = learner.predict(aligned, task, generator=generator).cpu().numpy()
         return self.alignment.decode_actions(actions, task_id)
 
     def state_dict(self) -> dict:
@@ -122,9 +142,12 @@ class ComposedMethod(Method):
 
     def footprint(self) -> Footprint:
         learners = self.strategy.learners()
-        parameters = sum(p.numel() for learner in learners for p in learner.parameters())
+        # an EMA copy is the same model again: count the model once
+        parameters = sum(p.numel() for learner in learners for name, p in learner.named_parameters()
+                         if not name.startswith("ema_"))
+        kept = self.strategy.parameters_kept()
         return Footprint(
-            parameters=parameters + self.alignment.parameters(),
+            parameters=parameters + self.alignment.parameters() + kept,
             trainable_parameters=parameters + self.alignment.parameters(),
             retained_samples=0,
             retained_bytes=0,

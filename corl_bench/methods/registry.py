@@ -9,10 +9,31 @@ from corl_bench.methods.learners.bc import LEARNERS
 from corl_bench.sequences import SequenceSpec
 
 
+def _learners() -> dict:
+    from corl_bench.methods.learners.diffuser import DiffuserLearner
+
+    return {**LEARNERS, "diffuser": DiffuserLearner}
+
+
+def _strategies() -> dict:
+    from corl_bench.methods.strategies.basic import STRATEGIES
+    from corl_bench.methods.strategies.masks import SelectiveWeights
+
+    return {**STRATEGIES, "masks": SelectiveWeights}
+
+
 def learner_class(name: str):
-    if name not in LEARNERS:
-        raise unknown_choice("learner", name, list(LEARNERS))
-    return LEARNERS[name]
+    learners = _learners()
+    if name not in learners:
+        raise unknown_choice("learner", name, list(learners))
+    return learners[name]
+
+
+def strategy_class(name: str):
+    strategies = _strategies()
+    if name not in strategies:
+        raise unknown_choice("strategy", name, list(strategies))
+    return strategies[name]
 
 
 def method_names() -> list[str]:
@@ -22,9 +43,7 @@ def method_names() -> list[str]:
 def describe(name: str) -> dict:
     card = load_card(name)
     parts = card.get("method", {})
-    from corl_bench.methods.strategies.basic import STRATEGIES
-
-    strategy = STRATEGIES.get(parts.get("strategy"))
+    strategy = _strategies().get(parts.get("strategy"))
     return {
         "name": name,
         "alignment": parts.get("alignment"),

@@ -60,6 +60,7 @@ class TaskData:
         self._datasets = list(datasets)
         self._phase = phase
         self._revoked = False
+        self._window_cache: dict = {}
 
     # --- what is always visible: the task's description, not its data ---------------
     @property
@@ -82,6 +83,7 @@ class TaskData:
     def revoke(self) -> None:
         self._revoked = True
         self._datasets = []
+        self._window_cache = {}
 
     def _check(self) -> list[OfflineDataset]:
         if self._revoked:
@@ -112,3 +114,41 @@ class TaskData:
             "terminals": data.terminals[index],
             "task": np.full(batch_size, self._tasks[position].index, dtype=np.int64),
         }
+
+    def sample_windows(
+        self, batch_size: int, horizon: int, rng: np.random.Generator, position: int = 0, discount: float = 1.0
+    ) -> dict[str, np.ndarray]:
+        """State windows s_t..s_{t+H-1} for sequence models, with the transition at t and the
+        return-to-go from t min-max normalized to [0, 1] over the task's dataset.
+
+        A window that runs past its episode's end repeats the episode's last next-state
+        (an absorbing final state); ``valid`` marks the real steps."""
+        data = self._check()[position]
+        key = (position, float(discount))
+        if key not in self._window_cache:
+            rtg = data.returns_to_go(discount)
+            low, high = float(rtg.min()), float(rtg.max())
+            ends = np.repeat(data.episode_starts + data.episode_lengths, data.episode_lengths)
+            self._window_cache[key] = ((rtg - low) / max(high - low, 1e-8), ends)
+        normalized_rtg, ends = self._window_cache[key]
+        start = rng.integers(0, data.size, size=batch_size)
+        offsets = np.arange(horizon)
+        index = start[:, None] + offsets[None, :]
+        valid = index < ends[start][:, None]
+        last = ends[start] - 1
+        window = np.where(valid[..., None], data.observations[np.minimum(index, last[:, None])],
+                          data.next_observations[last][:, None, :])
+        return {
+            "window": window.astype(np.float32),
+            "valid": valid,
+            "observations": data.observations[start],
+            "next_observations": data.next_observations[start],
+            "actions": data.actions[start],
+            "returns": normalized_rtg[start].astype(np.float32)[:, None],
+            "task": np.full(batch_size, self._tasks[position].index, dtype=np.int64),
+        }
+
+    def arrays(self, position: int = 0) -> dict[str, np.ndarray]:
+        """Copies of the observation and action arrays (fitting normalizers, QSA)."""
+        data = self._check()[position]
+        return {"observations": data.observations.copy(), "actions": data.actions.copy()}

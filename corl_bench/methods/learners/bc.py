@@ -62,7 +62,7 @@ class BCLearner(nn.Module):
         return (((predicted - batch["actions"]) ** 2) * mask).sum() / mask.sum().clamp_min(1.0)
 
     @torch.no_grad()
-    def predict(self, observations: torch.Tensor, task: torch.Tensor | None) -> torch.Tensor:
+    def predict(self, observations: torch.Tensor, task: torch.Tensor | None, generator=None) -> torch.Tensor:
         return self(observations, task)
 
     @staticmethod

@@ -50,6 +50,13 @@ class Strategy:
     def after_backward(self, learner) -> None:
         """Gradient surgery (A-GEM, PackNet) goes here."""
 
+    def after_step(self, learner) -> None:
+        """Weight surgery after the optimizer step (SWA's freezing) goes here."""
+
+    def parameters_kept(self) -> int:
+        """Extra parameters the strategy stores (per-task copies), for the footprint."""
+        return 0
+
     def on_task_end(self, task, data) -> None:
         """Importance estimates, pruning, memory updates go here."""
 

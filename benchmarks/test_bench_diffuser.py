@@ -1,0 +1,73 @@
+"""Cost of the diffuser learner (run: pytest benchmarks/test_bench_diffuser.py --benchmark-only).
+
+Two sizes: ``quick`` (dim 32, K = 100, DDIM stride 10) and ``paper`` (VQ-CD / Decision
+Diffuser: dim 128, K = 200, stride 20); both horizon 8, so acting is 10 DDIM steps of one
+batched U-Net call each (2N rows: conditional and unconditional halves). Measured: one
+training update (batch 32, obs_dim 17, act_dim 6: loss, backward, Adam, EMA bookkeeping)
+and one batched action generation for N = 1 and 10 environments. ``extra_info`` records
+U-Net parameters and updates or env steps per second.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from corl_bench.methods.learners.diffuser import DiffuserLearner
+
+torch.set_num_threads(1)
+
+OBS, ACT, BATCH = 17, 6, 32
+CONFIGS = {
+    "quick": {"dim": 32, "n_diffusion_steps": 100, "ddim_stride": 10, "horizon": 8},
+    "paper": {"dim": 128, "n_diffusion_steps": 200, "ddim_stride": 20, "horizon": 8},
+}
+
+
+def _learner(size: str) -> DiffuserLearner:
+    torch.manual_seed(0)
+    return DiffuserLearner(OBS, ACT, 3, CONFIGS[size])
+
+
+def _batch(horizon: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    window = torch.rand(BATCH, horizon, OBS, generator=g) * 2 - 1
+    return {
+        "window": window,
+        "returns": torch.rand(BATCH, 1, generator=g),
+        "obs": window[:, 0],
+        "next_obs": window[:, 1],
+        "actions": torch.rand(BATCH, ACT, generator=g) * 2 - 1,
+        "action_mask": torch.ones(BATCH, ACT),
+    }
+
+
+@pytest.mark.parametrize("size", ["quick", "paper"])
+def test_train_update(benchmark, size):
+    learner = _learner(size)
+    batch = _batch(CONFIGS[size]["horizon"])
+    optimizer = torch.optim.Adam([p for p in learner.parameters() if p.requires_grad], lr=2e-4)
+
+    def update():
+        loss = learner.loss(batch)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        learner.after_step()
+
+    update()  # allocations and Adam state outside the timing
+    benchmark.pedantic(update, rounds=3 if size == "paper" else 5, iterations=1)
+    benchmark.extra_info["unet_parameters"] = sum(p.numel() for p in learner.unet.parameters())
+    benchmark.extra_info["updates_per_second"] = 1.0 / benchmark.stats.stats.mean
+
+
+@pytest.mark.parametrize("num_envs", [1, 10])
+@pytest.mark.parametrize("size", ["quick", "paper"])
+def test_act(benchmark, size, num_envs):
+    learner = _learner(size).eval()
+    observations = torch.rand(num_envs, OBS) * 2 - 1
+    generator = torch.Generator().manual_seed(0)
+    learner.predict(observations, generator=generator)
+    benchmark.pedantic(lambda: learner.predict(observations, generator=generator), rounds=5, iterations=1)
+    benchmark.extra_info["ddim_steps"] = len(range(0, CONFIGS[size]["n_diffusion_steps"], CONFIGS[size]["ddim_stride"]))
+    benchmark.extra_info["env_steps_per_second"] = num_envs / benchmark.stats.stats.mean

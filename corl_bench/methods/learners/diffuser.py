@@ -1,0 +1,573 @@
+"""The ``diffuser`` learner of VQ-CD: a Decision-Diffuser-style return-conditioned planner.
+
+A temporal U-Net denoises short windows of (normalized) states x of shape (B, H, obs_dim);
+the current state is imposed on x[:, 0] by inpainting, the return by classifier-free
+guidance, and an inverse-dynamics MLP turns the first planned transition (s_t, s_hat_{t+1})
+into the action. Facts taken from VQ-CD (arXiv 2410.15698) and its templates, Continual
+Diffuser (JF-Hu/Continual_Diffuser) and Decision Diffuser (anuragajay/decision-diffuser);
+the code is written for this harness:
+
+- U-Net: residual temporal blocks (Conv1d k=5 -> GroupNorm(8) -> Mish, twice, the
+  embedding added after the first conv through Mish + Linear, 1x1 conv residual when the
+  width changes); dim_mults (1, 4, 8); Conv1d stride-2 downsampling except at the last
+  level; two middle blocks; ConvTranspose1d upsampling with skip connections.
+- Gaussian diffusion with a cosine schedule, epsilon prediction, MSE loss with weight 0 on
+  the inpainted first state, x0 clipped to [-1, 1].
+- Sampling: deterministic DDIM (eta = 0) over every ``stride``-th step, or the full
+  ancestral chain; the guided epsilon eps_u + w (eps_c - eps_u) comes from one U-Net call
+  on the batch stacked twice (second half with the return embedding zeroed).
+- An EMA copy of the U-Net samples actions (decay 0.995 every 10 updates from update 2000;
+  before that it is kept equal to the online U-Net).
+
+Every Conv1d / ConvTranspose1d is a real module called through its ``forward``, so the
+masks strategy can parametrize ``.weight`` (torch.nn.utils.parametrize) on both U-Nets.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+from torch import nn
+
+DEFAULTS: dict = {
+    "horizon": 8,
+    "dim": 128,
+    "dim_mults": [1, 4, 8],
+    "kernel_size": 5,
+    "n_diffusion_steps": 200,
+    "ddim_stride": 20,
+    "condition_dropout": 0.25,
+    "guidance_scale": 1.2,
+    "returns_condition": True,
+    "clip_denoised": True,
+    "ema_decay": 0.995,
+    "ema_every": 10,
+    "ema_start": 2000,
+    "inv_hidden": 256,
+    "target_return": 0.95,
+}
+
+GROUPS = 8  # GroupNorm groups, as in Janner's / Ajay's Conv1dBlock
+
+
+# --------------------------------------------------------------------------------------
+# the temporal U-Net
+# --------------------------------------------------------------------------------------
+class SinusoidalPosEmb(nn.Module):
+    """Transformer-style sinusoidal embedding of the (float) diffusion step."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        if dim % 2 or dim < 4:
+            raise ValueError(f"the step embedding needs an even dim >= 4, not {dim}")
+        self.dim = dim
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        half = self.dim // 2
+        scale = -math.log(10000.0) / (half - 1)
+        freqs = torch.exp(torch.arange(half, device=t.device, dtype=torch.float32) * scale)
+        args = t.to(torch.float32)[:, None] * freqs[None, :]
+        return torch.cat([args.sin(), args.cos()], dim=-1)
+
+
+class Conv1dBlock(nn.Module):
+    """Conv1d -> GroupNorm -> Mish, length preserving (odd kernel, 'same' padding)."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, groups: int = GROUPS):
+        super().__init__()
+        self.block = nn.Sequential(
+            nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(groups, out_channels),
+            nn.Mish(),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.block(x)
+
+
+class ResidualTemporalBlock(nn.Module):
+    def __init__(self, in_channels: int, out_channels: int, embed_dim: int, kernel_size: int):
+        super().__init__()
+        self.blocks = nn.ModuleList([
+            Conv1dBlock(in_channels, out_channels, kernel_size),
+            Conv1dBlock(out_channels, out_channels, kernel_size),
+        ])
+        self.time_mlp = nn.Sequential(nn.Mish(), nn.Linear(embed_dim, out_channels))
+        self.residual_conv = (
+            nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+        )
+
+    def forward(self, x: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+        """x: (B, C_in, L), embedding: (B, E) -> (B, C_out, L)."""
+        out = self.blocks[0](x) + self.time_mlp(embedding).unsqueeze(-1)
+        out = self.blocks[1](out)
+        return out + self.residual_conv(x)
+
+
+class Downsample1d(nn.Module):
+    def __init__(self, channels: int):
+        super().__init__()
+        self.conv = nn.Conv1d(channels, channels, 3, stride=2, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv(x)
+
+
+class Upsample1d(nn.Module):
+    def __init__(self, channels: int):
+        super().__init__()
+        self.conv = nn.ConvTranspose1d(channels, channels, 4, stride=2, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv(x)
+
+
+class TemporalUnet(nn.Module):
+    """Epsilon network over state windows: (B, H, transition_dim) -> (B, H, transition_dim)."""
+
+    def __init__(
+        self,
+        horizon: int,
+        transition_dim: int,
+        dim: int = 128,
+        dim_mults: tuple[int, ...] = (1, 4, 8),
+        kernel_size: int = 5,
+        returns_condition: bool = True,
+        condition_dropout: float = 0.25,
+    ):
+        super().__init__()
+        dim_mults = tuple(int(m) for m in dim_mults)
+        levels = len(dim_mults)
+        if levels < 2:
+            raise ValueError("dim_mults needs at least two levels")
+        factor = 2 ** (levels - 1)  # H is halved at every level but the last
+        if horizon % factor:
+            raise ValueError(f"horizon {horizon} must be divisible by {factor} for dim_mults {dim_mults}")
+        if kernel_size % 2 == 0:
+            raise ValueError("kernel_size must be odd (length-preserving convolutions)")
+        widths = [dim * m for m in dim_mults]
+        if any(w % GROUPS for w in widths):
+            raise ValueError(f"dim * dim_mults must be multiples of {GROUPS} (GroupNorm), got {widths}")
+        if not 0.0 <= condition_dropout < 1.0:
+            raise ValueError("condition_dropout must be in [0, 1)")
+
+        self.horizon = horizon
+        self.transition_dim = transition_dim
+        self.returns_condition = bool(returns_condition)
+        self.condition_dropout = float(condition_dropout)
+
+        self.time_mlp = nn.Sequential(
+            SinusoidalPosEmb(dim), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim)
+        )
+        if self.returns_condition:
+            self.returns_mlp = nn.Sequential(
+                nn.Linear(1, dim), nn.Mish(), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim)
+            )
+            embed_dim = 2 * dim
+        else:
+            embed_dim = dim
+
+        dims = [transition_dim, *widths]
+        in_out = list(zip(dims[:-1], dims[1:]))
+        self.downs = nn.ModuleList()
+        for index, (width_in, width_out) in enumerate(in_out):
+            last = index == levels - 1
+            self.downs.append(nn.ModuleList([
+                ResidualTemporalBlock(width_in, width_out, embed_dim, kernel_size),
+                ResidualTemporalBlock(width_out, width_out, embed_dim, kernel_size),
+                nn.Identity() if last else Downsample1d(width_out),
+            ]))
+        mid = dims[-1]
+        self.mid_block1 = ResidualTemporalBlock(mid, mid, embed_dim, kernel_size)
+        self.mid_block2 = ResidualTemporalBlock(mid, mid, embed_dim, kernel_size)
+        # (as in Janner's / Ajay's U-Net: levels - 1 up stages, each upsampling, so the
+        # skip of the first level is not used and the output is back at length H)
+        self.ups = nn.ModuleList()
+        for width_in, width_out in reversed(in_out[1:]):
+            self.ups.append(nn.ModuleList([
+                ResidualTemporalBlock(width_out * 2, width_in, embed_dim, kernel_size),
+                ResidualTemporalBlock(width_in, width_in, embed_dim, kernel_size),
+                Upsample1d(width_in),
+            ]))
+        self.final_conv = nn.Sequential(
+            Conv1dBlock(dim, dim, kernel_size), nn.Conv1d(dim, transition_dim, 1)
+        )
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        time: torch.Tensor,
+        returns: torch.Tensor | None = None,
+        use_dropout: bool = True,
+        force_dropout: bool = False,
+        condition_mask: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """x: (B, H, D); time: (B,) diffusion steps; returns: (B, 1).
+
+        The return embedding is multiplied by ``condition_mask`` (B, 1) when given (1 keeps,
+        0 drops; this overrides the two flags), else zeroed for every row with
+        ``force_dropout``, else dropped per row with probability ``condition_dropout`` when
+        ``use_dropout`` (the Bernoulli draw uses ``generator``).
+        """
+        embedding = self.time_mlp(time)
+        if self.returns_condition:
+            if returns is None:
+                raise ValueError("this U-Net is return-conditioned: pass returns (B, 1)")
+            returns_embedding = self.returns_mlp(returns.reshape(-1, 1).to(embedding.dtype))
+            if condition_mask is not None:
+                returns_embedding = returns_embedding * condition_mask.reshape(-1, 1).to(embedding.dtype)
+            elif force_dropout:
+                returns_embedding = torch.zeros_like(returns_embedding)
+            elif use_dropout and self.condition_dropout > 0:
+                draw = torch.rand((x.shape[0], 1), generator=generator, device=x.device)
+                returns_embedding = returns_embedding * (draw >= self.condition_dropout).to(embedding.dtype)
+            embedding = torch.cat([embedding, returns_embedding], dim=-1)
+
+        h = x.transpose(1, 2)
+        skips = []
+        for block1, block2, downsample in self.downs:
+            h = block2(block1(h, embedding), embedding)
+            skips.append(h)
+            h = downsample(h)
+        h = self.mid_block2(self.mid_block1(h, embedding), embedding)
+        for block1, block2, upsample in self.ups:
+            h = torch.cat([h, skips.pop()], dim=1)
+            h = upsample(block2(block1(h, embedding), embedding))
+        return self.final_conv(h).transpose(1, 2)
+
+
+# --------------------------------------------------------------------------------------
+# Gaussian diffusion
+# --------------------------------------------------------------------------------------
+def cosine_beta_schedule(steps: int, s: float = 0.008) -> torch.Tensor:
+    """Nichol & Dhariwal's cosine schedule (float64; betas clipped to 0.999)."""
+    t = torch.linspace(0, steps, steps + 1, dtype=torch.float64) / steps
+    alphas_cumprod = torch.cos((t + s) / (1 + s) * math.pi * 0.5) ** 2
+    alphas_cumprod = alphas_cumprod / alphas_cumprod[0]
+    betas = 1 - alphas_cumprod[1:] / alphas_cumprod[:-1]
+    return betas.clamp(0.0, 0.999)
+
+
+class GaussianDiffusion(nn.Module):
+    """Schedule, training loss and samplers for an epsilon network over state windows.
+
+    ``model`` is the default network for ``loss`` and the samplers (each also takes a
+    ``model=`` override, e.g. the EMA copy). With ``own_model=False`` the model is only
+    referenced, not registered as a submodule (the learner registers it itself, so its
+    parameters are not listed twice).
+    """
+
+    def __init__(
+        self,
+        horizon: int,
+        observation_dim: int,
+        n_timesteps: int = 200,
+        clip_denoised: bool = True,
+        model: nn.Module | None = None,
+        own_model: bool = True,
+    ):
+        super().__init__()
+        if n_timesteps < 1:
+            raise ValueError("n_timesteps must be >= 1")
+        self.horizon = int(horizon)
+        self.observation_dim = int(observation_dim)
+        self.n_timesteps = int(n_timesteps)
+        self.clip_denoised = bool(clip_denoised)
+        if own_model or model is None:
+            self.model = model
+        else:
+            object.__setattr__(self, "model", model)  # a reference, not a submodule
+
+        betas = cosine_beta_schedule(self.n_timesteps)
+        alphas = 1.0 - betas
+        alphas_cumprod = torch.cumprod(alphas, dim=0)
+        alphas_cumprod_prev = torch.cat([torch.ones(1, dtype=torch.float64), alphas_cumprod[:-1]])
+        posterior_variance = betas * (1.0 - alphas_cumprod_prev) / (1.0 - alphas_cumprod)
+        schedule = {
+            "betas": betas,
+            "alphas_cumprod": alphas_cumprod,
+            "alphas_cumprod_prev": alphas_cumprod_prev,
+            "sqrt_alphas_cumprod": alphas_cumprod.sqrt(),
+            "sqrt_one_minus_alphas_cumprod": (1.0 - alphas_cumprod).sqrt(),
+            "sqrt_recip_alphas_cumprod": (1.0 / alphas_cumprod).sqrt(),
+            "sqrt_recipm1_alphas_cumprod": (1.0 / alphas_cumprod - 1.0).sqrt(),
+            "posterior_variance": posterior_variance,
+            "posterior_log_variance_clipped": posterior_variance.clamp_min(1e-20).log(),
+            "posterior_mean_coef1": betas * alphas_cumprod_prev.sqrt() / (1.0 - alphas_cumprod),
+            "posterior_mean_coef2": (1.0 - alphas_cumprod_prev) * alphas.sqrt() / (1.0 - alphas_cumprod),
+        }
+        for name, value in schedule.items():
+            self.register_buffer(name, value.to(torch.float32))
+        # Decision Diffuser's state loss weights: 0 on the inpainted first state
+        weights = torch.ones(self.horizon, self.observation_dim)
+        weights[0] = 0.0
+        self.register_buffer("loss_weights", weights)
+
+    # helpers -------------------------------------------------------------------------
+    def _model(self, model: nn.Module | None) -> nn.Module:
+        model = model if model is not None else self.model
+        if model is None:
+            raise ValueError("no model: pass model= or construct GaussianDiffusion with one")
+        return model
+
+    def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        a = self.sqrt_alphas_cumprod[t].view(-1, 1, 1)
+        b = self.sqrt_one_minus_alphas_cumprod[t].view(-1, 1, 1)
+        return a * x0 + b * noise
+
+    def guided_epsilon(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        returns: torch.Tensor | None,
+        guidance_scale: float,
+        model: nn.Module | None = None,
+    ) -> torch.Tensor:
+        """eps_uncond + w (eps_cond - eps_uncond), both halves from one batched call."""
+        model = self._model(model)
+        if not getattr(model, "returns_condition", False):
+            return model(x, t, use_dropout=False)
+        if returns is None:
+            raise ValueError("a return-conditioned model needs returns (B, 1) to sample")
+        batch = x.shape[0]
+        keep = torch.cat([
+            torch.ones(batch, 1, device=x.device, dtype=x.dtype),
+            torch.zeros(batch, 1, device=x.device, dtype=x.dtype),
+        ])
+        out = model(
+            torch.cat([x, x]), torch.cat([t, t]), torch.cat([returns, returns]), condition_mask=keep
+        )
+        cond, uncond = out[:batch], out[batch:]
+        return uncond + guidance_scale * (cond - uncond)
+
+    def _noise(self, shape, reference: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        return torch.randn(shape, generator=generator, device=reference.device, dtype=reference.dtype)
+
+    def _start(self, first_state: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        batch, dim = first_state.shape
+        x = self._noise((batch, self.horizon, dim), first_state, generator)
+        x[:, 0] = first_state
+        return x
+
+    def _x0(self, x: torch.Tensor, t: int, eps: torch.Tensor) -> torch.Tensor:
+        x0 = self.sqrt_recip_alphas_cumprod[t] * x - self.sqrt_recipm1_alphas_cumprod[t] * eps
+        return x0.clamp(-1.0, 1.0) if self.clip_denoised else x0
+
+    # training --------------------------------------------------------------------------
+    def loss(
+        self,
+        x0: torch.Tensor,
+        returns: torch.Tensor | None,
+        generator: torch.Generator | None = None,
+        model: nn.Module | None = None,
+    ) -> torch.Tensor:
+        """Weighted epsilon MSE at one random step per window; x0: (B, H, D) normalized."""
+        model = self._model(model)
+        batch = x0.shape[0]
+        t = torch.randint(0, self.n_timesteps, (batch,), generator=generator, device=x0.device)
+        noise = self._noise(x0.shape, x0, generator)
+        x_noisy = self.q_sample(x0, t, noise)
+        x_noisy = torch.cat([x0[:, :1], x_noisy[:, 1:]], dim=1)  # inpaint the current state
+        if getattr(model, "returns_condition", False):
+            p = float(getattr(model, "condition_dropout", 0.0))
+            keep = (torch.rand((batch, 1), generator=generator, device=x0.device) >= p).to(x0.dtype)
+            eps = model(x_noisy, t, returns, condition_mask=keep)
+        else:
+            eps = model(x_noisy, t)
+        return (((eps - noise) ** 2) * self.loss_weights).mean()
+
+    # sampling --------------------------------------------------------------------------
+    @torch.no_grad()
+    def ddim_sample(
+        self,
+        first_state: torch.Tensor,
+        returns: torch.Tensor | None,
+        stride: int,
+        guidance_scale: float,
+        generator: torch.Generator | None = None,
+        model: nn.Module | None = None,
+        eta: float = 0.0,
+    ) -> torch.Tensor:
+        """DDIM over steps K-r, ..., 2s, s, 0 (r = K mod s, every ``stride``-th step),
+        inpainting x[:, 0] = first_state on the noise and after every step; eta = 0 is
+        deterministic given the initial noise. Returns (B, H, D)."""
+        model = self._model(model)
+        stride = int(stride)
+        if stride < 1:
+            raise ValueError("stride must be >= 1")
+        steps = list(range(0, self.n_timesteps, stride))
+        x = self._start(first_state, generator)
+        one = torch.ones((), device=x.device, dtype=x.dtype)
+        t_batch = torch.empty(x.shape[0], device=x.device, dtype=torch.long)
+        for index in reversed(range(len(steps))):
+            t = steps[index]
+            alpha = self.alphas_cumprod[t]
+            alpha_prev = self.alphas_cumprod[steps[index - 1]] if index > 0 else one
+            eps = self.guided_epsilon(x, t_batch.fill_(t), returns, guidance_scale, model)
+            x0 = self._x0(x, t, eps)
+            if eta > 0:
+                sigma = eta * ((1 - alpha_prev) / (1 - alpha) * (1 - alpha / alpha_prev)).sqrt()
+            else:
+                sigma = torch.zeros((), device=x.device, dtype=x.dtype)
+            x = alpha_prev.sqrt() * x0 + (1 - alpha_prev - sigma**2).clamp_min(0).sqrt() * eps
+            if eta > 0 and index > 0:
+                x = x + sigma * self._noise(x.shape, x, generator)
+            x[:, 0] = first_state
+        return x
+
+    @torch.no_grad()
+    def p_sample_loop(
+        self,
+        first_state: torch.Tensor,
+        returns: torch.Tensor | None,
+        guidance_scale: float,
+        generator: torch.Generator | None = None,
+        model: nn.Module | None = None,
+    ) -> torch.Tensor:
+        """The full ancestral reverse process (all K steps, posterior variance, unit-scale
+        noise), inpainting x[:, 0] = first_state on the noise and after every step."""
+        model = self._model(model)
+        x = self._start(first_state, generator)
+        t_batch = torch.empty(x.shape[0], device=x.device, dtype=torch.long)
+        for t in reversed(range(self.n_timesteps)):
+            eps = self.guided_epsilon(x, t_batch.fill_(t), returns, guidance_scale, model)
+            x0 = self._x0(x, t, eps)
+            x = self.posterior_mean_coef1[t] * x0 + self.posterior_mean_coef2[t] * x
+            if t > 0:
+                std = (0.5 * self.posterior_log_variance_clipped[t]).exp()
+                x = x + std * self._noise(x.shape, x, generator)
+            x[:, 0] = first_state
+        return x
+
+
+# --------------------------------------------------------------------------------------
+# the learner
+# --------------------------------------------------------------------------------------
+class DiffuserLearner(nn.Module):
+    """Return-conditioned state diffusion + inverse dynamics (Decision Diffuser, VQ-CD)."""
+
+    name = "diffuser"
+    batch_kind = "windows"  # the trainer samples state windows (window, returns, obs, next_obs, ...)
+
+    def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, config: dict):
+        super().__init__()
+        cfg = {**DEFAULTS, **config}  # extra keys (lr, batch_size, ...) belong to the trainer
+        self.config = cfg
+        self.obs_dim, self.act_dim, self.num_tasks = int(obs_dim), int(act_dim), int(num_tasks)
+        self.unet = TemporalUnet(
+            horizon=int(cfg["horizon"]),
+            transition_dim=self.obs_dim,
+            dim=int(cfg["dim"]),
+            dim_mults=tuple(cfg["dim_mults"]),
+            kernel_size=int(cfg["kernel_size"]),
+            returns_condition=bool(cfg["returns_condition"]),
+            condition_dropout=float(cfg["condition_dropout"]),
+        )
+        self.diffusion = GaussianDiffusion(
+            horizon=int(cfg["horizon"]),
+            observation_dim=self.obs_dim,
+            n_timesteps=int(cfg["n_diffusion_steps"]),
+            clip_denoised=bool(cfg["clip_denoised"]),
+            model=self.unet,
+            own_model=False,
+        )
+        hidden = int(cfg["inv_hidden"])
+        self.inverse_dynamics = nn.Sequential(
+            nn.Linear(2 * self.obs_dim, hidden), nn.ReLU(),
+            nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(hidden, self.act_dim),
+        )
+        self.ema_unet = copy.deepcopy(self.unet).requires_grad_(False)
+        self.num_updates = 0
+        self.last_losses: dict[str, float] = {}
+
+    @property
+    def needs_task_id(self) -> bool:
+        return False  # the masks strategy adds task identity
+
+    # training --------------------------------------------------------------------------
+    def loss(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+        """Diffusion loss on ``window`` (B, H, obs_dim) given ``returns`` (B, 1), plus the
+        inverse-dynamics MSE of a_t from (s_t, s_{t+1}) over the existing action dims."""
+        returns = batch["returns"] if self.unet.returns_condition else None
+        diffusion = self.diffusion.loss(batch["window"], returns, generator=generator)
+        pairs = torch.cat([batch["obs"], batch["next_obs"]], dim=-1)
+        mask = batch["action_mask"].to(pairs.dtype)
+        squared = (self.inverse_dynamics(pairs) - batch["actions"]) ** 2
+        inverse = (squared * mask).sum() / mask.sum().clamp_min(1.0)
+        self.last_losses = {"diffusion": float(diffusion.detach()), "inverse_dynamics": float(inverse.detach())}
+        return diffusion + inverse
+
+    def _ema_pairs(self):
+        online = dict(self.unet.named_parameters())
+        ema = dict(self.ema_unet.named_parameters())
+        online_buffers = dict(self.unet.named_buffers())
+        ema_buffers = dict(self.ema_unet.named_buffers())
+        if online.keys() != ema.keys() or online_buffers.keys() != ema_buffers.keys():
+            raise RuntimeError(
+                "unet and ema_unet no longer have the same structure (parametrize both or neither)"
+            )
+        names = list(online)
+        buffer_names = list(online_buffers)
+        return ([ema[n] for n in names], [online[n] for n in names],
+                [ema_buffers[n] for n in buffer_names], [online_buffers[n] for n in buffer_names])
+
+    @torch.no_grad()
+    def reset_ema(self) -> None:
+        ema, online, ema_buffers, online_buffers = self._ema_pairs()
+        torch._foreach_copy_(ema + ema_buffers, online + online_buffers)
+
+    @torch.no_grad()
+    def after_step(self) -> None:
+        """Call after every optimizer step: EMA = online before ``ema_start`` updates, then
+        EMA <- decay EMA + (1 - decay) online every ``ema_every`` updates (buffers copied)."""
+        self.num_updates += 1
+        if self.num_updates < int(self.config["ema_start"]):
+            self.reset_ema()
+            return
+        if self.num_updates % int(self.config["ema_every"]):
+            return
+        ema, online, ema_buffers, online_buffers = self._ema_pairs()
+        torch._foreach_lerp_(ema, online, 1.0 - float(self.config["ema_decay"]))
+        if ema_buffers:
+            torch._foreach_copy_(ema_buffers, online_buffers)
+
+    # acting ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def plan(
+        self, observations: torch.Tensor, generator: torch.Generator | None = None, model: nn.Module | None = None
+    ) -> torch.Tensor:
+        """The sampled state window (B, H, obs_dim) from the current states (DDIM, EMA U-Net)."""
+        cfg = self.config
+        returns = torch.full(
+            (observations.shape[0], 1), float(cfg["target_return"]),
+            device=observations.device, dtype=observations.dtype,
+        )
+        return self.diffusion.ddim_sample(
+            observations, returns, int(cfg["ddim_stride"]), float(cfg["guidance_scale"]),
+            generator=generator, model=model if model is not None else self.ema_unet,
+        )
+
+    @torch.no_grad()
+    def predict(
+        self, observations: torch.Tensor, task: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Actions (B, act_dim) in [-1, 1] for normalized observations (B, obs_dim)."""
+        window = self.plan(observations, generator=generator)
+        pairs = torch.cat([observations, window[:, 1]], dim=-1)
+        return self.inverse_dynamics(pairs).clamp(-1.0, 1.0)
+
+    @staticmethod
+    def scale_width(config: dict, width: int) -> dict:
+        """Presets and --param-budget scale the U-Net base width ``dim`` (rounded to a
+        multiple of 8, which GroupNorm(8) and the step embedding need)."""
+        scaled = dict(config)
+        scaled["dim"] = max(GROUPS, int(round(int(width) / GROUPS)) * GROUPS)
+        return scaled
+
+
+LEARNERS = {"diffuser": DiffuserLearner}

@@ -1,0 +1,224 @@
+"""SWA, selective weights activation (VQ-CD): disjoint per-task masks over conv kernels.
+
+Each task i owns a random set M_i of kernel positions, drawn from the positions no
+earlier task owns (mask rate 1/I for I tasks, drawn per layer so every layer keeps
+capacity for every task). Training task i runs masked forward passes (W * M_i) with a
+dense optimizer; after every update, every position outside M_i is restored to its value
+at the start of the task, in the online and in the EMA network, so earlier tasks' kernel
+weights stay bit-identical whatever the optimizer or the EMA does. The live kernel tensor
+is then the assembled tensor W = sum_i M_i * W_i at every moment ("weights assembling",
+done progressively: no per-task checkpoint of the kernels is kept).
+
+What the paper's masks do not cover (conv biases, GroupNorm affines, the time and return
+MLPs, and optionally the inverse dynamics) is kept per task: a copy is saved at the end of
+each task and swapped in to act on that task (``unmasked: per_task``, a documented
+corl-bench choice), or shared and trained by every task (``unmasked: shared``).
+
+Capacity release: when a new task finds fewer free positions than its share (a sequence
+longer than planned), each earlier task gives up its ``release_fraction`` lowest-|w|
+positions (magnitude pruning). The paper keeps each task above 90% of its score while
+doing so; checking that needs the task's data or its evaluation, which the protocol does
+not give a method, so this implementation prunes by magnitude only (noted in the card).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn.utils import parametrize
+
+from corl_bench.methods.strategies.basic import Strategy
+
+MASKED_TYPES = (nn.Conv1d, nn.ConvTranspose1d)
+
+
+class _MaskParametrization(nn.Module):
+    """weight -> weight * mask, the mask being the active task's positions."""
+
+    def __init__(self, shape: torch.Size):
+        super().__init__()
+        self.register_buffer("mask", torch.ones(shape))
+
+    def forward(self, weight: torch.Tensor) -> torch.Tensor:
+        return weight * self.mask
+
+
+def masked_convs(module: nn.Module) -> list[nn.Module]:
+    return [m for m in module.modules() if isinstance(m, MASKED_TYPES)]
+
+
+class TaskMasks:
+    """Ownership of every kernel position: -1 = free, k = owned by task k."""
+
+    def __init__(self, networks: list[nn.Module], num_tasks: int, seed: int, rate: float | None = None):
+        self.networks = networks
+        self.rate = rate if rate is not None else 1.0 / num_tasks
+        self.generator = torch.Generator().manual_seed(seed)
+        self.layers = [masked_convs(net) for net in networks]
+        for layers in self.layers:
+            for conv in layers:
+                if not parametrize.is_parametrized(conv, "weight"):
+                    parametrize.register_parametrization(conv, "weight", _MaskParametrization(conv.weight.shape))
+        self.owner = [torch.full(conv.parametrizations.weight.original.shape, -1, dtype=torch.int16)
+                      for conv in self.layers[0]]
+        self.active: int | None = None
+
+    def originals(self, network_index: int) -> list[torch.Tensor]:
+        return [conv.parametrizations.weight.original for conv in self.layers[network_index]]
+
+    @property
+    def total_positions(self) -> int:
+        return int(sum(o.numel() for o in self.owner))
+
+    def free_fraction(self) -> float:
+        return float(sum(int((o == -1).sum()) for o in self.owner)) / self.total_positions
+
+    def assign(self, task: int, release_fraction: float = 0.5) -> None:
+        """Draw task's positions among the free ones, ``rate`` of each layer."""
+        if any(bool((o == task).any()) for o in self.owner):
+            return  # already owns positions (resumed run)
+        for index, owner in enumerate(self.owner):
+            want = max(1, int(self.rate * owner.numel()))  # floor: I tasks fit without release
+            free = torch.nonzero(owner.view(-1) == -1).view(-1)
+            if free.numel() < want:
+                self._release(index, release_fraction)
+                free = torch.nonzero(owner.view(-1) == -1).view(-1)
+            chosen = free[torch.randperm(free.numel(), generator=self.generator)[: min(want, free.numel())]]
+            owner.view(-1)[chosen] = task
+
+    def _release(self, layer: int, fraction: float) -> None:
+        owner = self.owner[layer]
+        weight = self.originals(0)[layer].detach()
+        for task in sorted({int(t) for t in owner.unique().tolist() if t >= 0}):
+            positions = torch.nonzero(owner.view(-1) == task).view(-1)
+            count = int(fraction * positions.numel())
+            if count:
+                magnitudes = weight.view(-1)[positions].abs()
+                owner.view(-1)[positions[torch.argsort(magnitudes)[:count]]] = -1
+
+    def activate(self, task: int | None) -> None:
+        if task == self.active:
+            return
+        for layers in self.layers:
+            for conv, owner in zip(layers, self.owner):
+                mask = (owner == task) if task is not None else (owner >= 0)
+                conv.parametrizations.weight[0].mask.copy_(mask.to(conv.parametrizations.weight[0].mask.dtype))
+        self.active = task
+
+    def snapshot(self) -> list[list[torch.Tensor]]:
+        return [[o.detach().clone() for o in self.originals(n)] for n in range(len(self.networks))]
+
+    @torch.no_grad()
+    def restore_outside(self, task: int, snapshot: list[list[torch.Tensor]]) -> None:
+        """Every position outside task's mask back to its snapshot value (online and EMA)."""
+        for network_index, frozen in enumerate(snapshot):
+            for original, owner, before in zip(self.originals(network_index), self.owner, frozen):
+                original.copy_(torch.where(owner == task, original, before))
+
+    def state_dict(self) -> dict:
+        return {"owner": [o.clone() for o in self.owner], "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.owner = [o.clone() for o in state["owner"]]
+        self.generator.set_state(state["generator"])
+        self.active = None
+
+
+class SelectiveWeights(Strategy):
+    """The SWA strategy on a learner with ``unet``/``ema_unet`` (the diffuser)."""
+
+    name = "masks"
+    needs_task_id = True
+
+    def setup(self) -> None:
+        self.learner = self.method.new_learner(0)
+        networks = [self.learner.unet] + ([self.learner.ema_unet] if hasattr(self.learner, "ema_unet") else [])
+        count = len(self.method.sequence.tasks)
+        self.masks = TaskMasks(networks, count, seed=self.method.seed, rate=self.config.get("mask_rate"))
+        self._masked_ids = {id(o) for n in range(len(networks)) for o in self.masks.originals(n)}
+        self._initial = self._unmasked_state()
+        self._per_task: dict[int, dict[str, torch.Tensor]] = {}
+        self._snapshot = None
+        self._current: int | None = None      # whose masks and unmasked copy are loaded
+        self._training: int | None = None     # the task being learned
+
+    # the parameters the masks do not cover ---------------------------------------------
+    def _is_per_task(self, name: str) -> bool:
+        if self.config.get("unmasked", "per_task") != "per_task":
+            return name.startswith("inverse_dynamics") and self.config.get("inverse_dynamics") == "per_task"
+        if name.startswith("inverse_dynamics"):
+            return self.config.get("inverse_dynamics", "shared") == "per_task"
+        return True
+
+    def _unmasked_state(self) -> dict[str, torch.Tensor]:
+        state = {}
+        for name, tensor in list(self.learner.named_parameters()) + list(self.learner.named_buffers()):
+            if id(tensor) in self._masked_ids or name.endswith(".mask") or not self._is_per_task(name):
+                continue
+            state[name] = tensor.detach().clone()
+        return state
+
+    @torch.no_grad()
+    def _load_unmasked(self, state: dict[str, torch.Tensor]) -> None:
+        tensors = dict(self.learner.named_parameters()) | dict(self.learner.named_buffers())
+        for name, value in state.items():
+            tensors[name].copy_(value)
+
+    # the Strategy hooks ------------------------------------------------------------------
+    def learner_for(self, task_id: int | None):
+        if task_id is None:
+            raise ValueError("VQ-CD's masks need the task id")
+        self._switch(task_id)
+        return self.learner
+
+    def _switch(self, task_id: int) -> None:
+        """Activate task_id's masks and unmasked copy, keeping the current task's live values."""
+        if task_id == self._current:
+            return
+        if self._current in self._per_task:  # a started task: keep its live values
+            self._per_task[self._current] = self._unmasked_state()
+        self.masks.activate(task_id)
+        self._load_unmasked(self._per_task.get(task_id, self._initial))
+        self._current = task_id
+
+    def learners(self) -> list:
+        return [self.learner]
+
+    def on_task_start(self, task, data) -> None:
+        self.masks.assign(task.index, float(self.config.get("release_fraction", 0.5)))
+        if self._current in self._per_task:
+            self._per_task[self._current] = self._unmasked_state()
+        if task.index not in self._per_task:
+            # the new task starts from the values the previous task left (forward transfer)
+            previous = self._per_task.get(task.index - 1, self._initial)
+            self._per_task[task.index] = {k: v.clone() for k, v in previous.items()}
+        self._current = None
+        self._switch(task.index)
+        inverse = self.config.get("inverse_dynamics", "shared")
+        if inverse == "frozen_after_first" and task.index > 0 and hasattr(self.learner, "inverse_dynamics"):
+            self.learner.inverse_dynamics.requires_grad_(False)
+        self._training = task.index
+        self._snapshot = self.masks.snapshot()
+        self.method.reset_optimizer(self.learner)
+
+    def after_step(self, learner) -> None:
+        self.masks.restore_outside(self._training, self._snapshot)
+
+    def on_task_end(self, task, data) -> None:
+        if self._current == task.index:
+            self._per_task[task.index] = self._unmasked_state()
+        self._snapshot = None
+
+    def state_dict(self) -> dict:
+        return {"learner": self.learner.state_dict(), "masks": self.masks.state_dict(),
+                "per_task": self._per_task, "initial": self._initial}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.learner.load_state_dict(state["learner"])
+        self.masks.load_state_dict(state["masks"])
+        self._per_task, self._initial = state["per_task"], state["initial"]
+        self._current = None
+
+    def parameters_kept(self) -> int:
+        """Per-task copies of the unmasked parameters (counted in the footprint)."""
+        return int(sum(t.numel() for copy in self._per_task.values() for t in copy.values()))

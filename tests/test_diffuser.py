@@ -1,0 +1,212 @@
+"""The diffuser learner (VQ-CD / Decision Diffuser) at tiny sizes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from corl_bench.methods.learners.diffuser import DiffuserLearner, GaussianDiffusion, TemporalUnet
+
+torch.set_num_threads(1)
+
+OBS, ACT, H, K = 5, 3, 8, 20
+TINY = {"dim": 8, "horizon": H, "n_diffusion_steps": K, "ddim_stride": 5, "inv_hidden": 32}
+
+
+def _learner(**overrides) -> DiffuserLearner:
+    torch.manual_seed(0)
+    return DiffuserLearner(OBS, ACT, 2, {**TINY, **overrides})
+
+
+def _batch(size: int = 16) -> dict[str, torch.Tensor]:
+    """Straight-line windows s_k = s_0 + k v with returns rising with the speed, and
+    actions a deterministic function of (s_t, s_{t+1})."""
+    g = torch.Generator().manual_seed(1)
+    start = torch.rand(size, 1, OBS, generator=g) * 0.8 - 0.4
+    velocity = (torch.rand(size, 1, OBS, generator=g) - 0.5) * 0.1
+    window = start + velocity * torch.arange(H).view(1, H, 1)
+    actions = torch.tanh(10 * velocity[:, 0, :ACT])
+    mask = torch.ones(size, ACT)
+    mask[: size // 2, -1] = 0.0  # half the samples' task has one action dimension fewer
+    return {
+        "window": window,
+        "returns": velocity.abs().mean(dim=(1, 2)).unsqueeze(1) * 20,
+        "obs": window[:, 0],
+        "next_obs": window[:, 1],
+        "actions": actions,
+        "action_mask": mask,
+    }
+
+
+def _perturb(module: torch.nn.Module) -> None:
+    with torch.no_grad():
+        for p in module.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+
+
+def test_unet_shape_and_gradients_reach_every_parameter():
+    torch.manual_seed(0)
+    unet = TemporalUnet(H, OBS, dim=8, dim_mults=(1, 4, 8))
+    x = torch.randn(3, H, OBS)
+    out = unet(x, torch.tensor([0, 7, 19]), torch.rand(3, 1), use_dropout=False)
+    assert out.shape == x.shape
+    out.square().sum().backward()
+    missing = [n for n, p in unet.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not missing
+    with pytest.raises(ValueError):
+        TemporalUnet(6, OBS, dim=8, dim_mults=(1, 4, 8))  # 6 is not divisible by 4
+
+
+def test_ddim_stride_one_matches_a_step_by_step_deterministic_reverse():
+    learner = _learner()
+    _perturb(learner.unet)  # a non-trivial epsilon
+    diffusion, unet = learner.diffusion, learner.unet
+    first = torch.rand(4, OBS) * 2 - 1
+    returns = torch.rand(4, 1)
+    w = 1.2
+    got = diffusion.ddim_sample(first, returns, 1, w, generator=torch.Generator().manual_seed(3), model=unet)
+
+    # the reference: same initial noise, two separate U-Net calls per step, eta = 0:
+    # x0 = (x - sqrt(1 - a_t) eps) / sqrt(a_t), x <- sqrt(a_prev) x0 + sqrt(1 - a_prev) eps
+    x = torch.randn(4, H, OBS, generator=torch.Generator().manual_seed(3))
+    x[:, 0] = first
+    ac = diffusion.alphas_cumprod
+    with torch.no_grad():
+        for t in reversed(range(K)):
+            steps = torch.full((4,), t)
+            cond = unet(x, steps, returns, use_dropout=False)
+            uncond = unet(x, steps, returns, force_dropout=True)
+            eps = uncond + w * (cond - uncond)
+            x0 = diffusion.sqrt_recip_alphas_cumprod[t] * x - diffusion.sqrt_recipm1_alphas_cumprod[t] * eps
+            x0 = x0.clamp(-1, 1)
+            a_prev = ac[t - 1] if t > 0 else torch.tensor(1.0)
+            x = a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps
+            x[:, 0] = first
+    assert torch.allclose(got, x, atol=1e-5, rtol=0)
+
+
+def test_samplers_keep_the_inpainted_first_state():
+    learner = _learner()
+    _perturb(learner.unet)
+    first = torch.rand(3, OBS) * 2 - 1
+    returns = torch.full((3, 1), 0.9)
+    diffusion: GaussianDiffusion = learner.diffusion
+    g = torch.Generator().manual_seed(0)
+    ddim = diffusion.ddim_sample(first, returns, 1, 1.2, generator=g)
+    ancestral = diffusion.p_sample_loop(first, returns, 1.2, generator=g)
+    for x in (ddim, ancestral):
+        assert x.shape == (3, H, OBS)
+        assert torch.equal(x[:, 0], first)
+        assert torch.isfinite(x).all() and x[:, 1:].abs().max() <= 1.0 + 1e-6
+    assert not torch.allclose(ddim, ancestral)
+
+
+def test_loss_decreases_on_a_fixed_batch():
+    # two U-Net levels to keep the 100 updates quick on a busy CPU (the default three
+    # levels are covered above)
+    learner = _learner(dim_mults=[1, 4])
+    batch = _batch()
+    trainable = [p for p in learner.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(trainable, lr=1e-3, foreach=True)
+
+    def evaluate() -> dict[str, float]:
+        """Both parts, averaged over the same 5 draws of (t, noise, dropout) each time."""
+        parts = {"diffusion": 0.0, "inverse_dynamics": 0.0}
+        with torch.no_grad():
+            for seed in range(5):
+                learner.loss(batch, generator=torch.Generator().manual_seed(seed))
+                for key in parts:
+                    parts[key] += learner.last_losses[key] / 5
+        return parts
+
+    before = evaluate()
+    for _ in range(100):
+        loss = learner.loss(batch)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        learner.after_step()
+    after = evaluate()
+    assert set(learner.last_losses) == {"diffusion", "inverse_dynamics"}
+    assert all(isinstance(v, float) for v in learner.last_losses.values())
+    assert after["diffusion"] < 0.9 * before["diffusion"], (before, after)
+    assert after["inverse_dynamics"] < 0.7 * before["inverse_dynamics"], (before, after)
+    assert learner.ema_unet.state_dict().keys() == learner.unet.state_dict().keys()
+    assert all(not p.requires_grad for p in learner.ema_unet.parameters())
+
+
+def test_predict_shape_range_and_reproducibility():
+    learner = _learner()
+    _perturb(learner.ema_unet)
+    _perturb(learner.inverse_dynamics)
+    obs = torch.rand(6, OBS) * 2 - 1
+    a = learner.predict(obs, None, generator=torch.Generator().manual_seed(11))
+    b = learner.predict(obs, None, generator=torch.Generator().manual_seed(11))
+    c = learner.predict(obs, None, generator=torch.Generator().manual_seed(12))
+    assert a.shape == (6, ACT) and a.abs().max() <= 1.0
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+    assert not learner.needs_task_id
+    assert DiffuserLearner.scale_width(TINY, 30)["dim"] == 32
+
+
+def test_guidance_scale_one_is_the_conditional_epsilon():
+    learner = _learner()
+    _perturb(learner.unet)
+    x = torch.randn(4, H, OBS)
+    t = torch.full((4,), 9)
+    returns = torch.rand(4, 1)
+    with torch.no_grad():
+        cond = learner.unet(x, t, returns, use_dropout=False)
+        uncond = learner.unet(x, t, returns, force_dropout=True)
+        guided_1 = learner.diffusion.guided_epsilon(x, t, returns, 1.0)
+        guided_0 = learner.diffusion.guided_epsilon(x, t, returns, 0.0)
+    assert torch.allclose(guided_1, cond, atol=1e-5)
+    assert torch.allclose(guided_0, uncond, atol=1e-5)
+    assert not torch.allclose(cond, uncond, atol=1e-4)
+
+
+def test_ema_follows_online_before_start_then_lags():
+    learner = _learner(ema_start=3, ema_every=1, ema_decay=0.5)
+    online, ema = learner.unet, learner.ema_unet
+    for _ in range(2):  # updates 1 and 2: before ema_start
+        _perturb(online)
+        learner.after_step()
+        assert all(torch.equal(p, q) for p, q in zip(online.parameters(), ema.parameters()))
+    previous = [p.detach().clone() for p in ema.parameters()]
+    _perturb(online)
+    learner.after_step()  # update 3: the first EMA update
+    assert learner.num_updates == 3
+    assert not all(torch.equal(p, q) for p, q in zip(online.parameters(), ema.parameters()))
+    for e, o, before in zip(ema.parameters(), online.parameters(), previous):
+        assert torch.allclose(e, 0.5 * before + 0.5 * o, atol=1e-6)
+
+
+class _Mask(torch.nn.Module):
+    def __init__(self, shape):
+        super().__init__()
+        self.register_buffer("mask", (torch.rand(shape) > 0.5).float())
+
+    def forward(self, weight):
+        return weight * self.mask
+
+
+def test_parametrized_convs_mask_the_forward_and_keep_the_ema_working():
+    from torch.nn.utils import parametrize
+
+    learner = _learner(ema_start=1, ema_every=1)
+    torch.manual_seed(5)
+    for net in (learner.unet, learner.ema_unet):
+        for module in net.modules():
+            if isinstance(module, torch.nn.Conv1d | torch.nn.ConvTranspose1d):
+                parametrize.register_parametrization(module, "weight", _Mask(module.weight.shape))
+    x, t, r = torch.randn(2, H, OBS), torch.tensor([3, 4]), torch.rand(2, 1)
+    out = learner.unet(x, t, r, use_dropout=False)
+    conv = learner.unet.final_conv[1]
+    with torch.no_grad():  # a masked-out kernel position must not matter
+        original = conv.parametrizations.weight.original
+        off = (conv.parametrizations.weight[0].mask == 0).nonzero()[0].tolist()
+        original[tuple(off)] += 100.0
+    assert torch.equal(out, learner.unet(x, t, r, use_dropout=False))
+    learner.after_step()  # an EMA update over the parametrized tensors
+    assert learner.predict(x[:, 0]).shape == (2, ACT)

@@ -1,0 +1,88 @@
+"""SWA masks: disjoint, frozen outside the active task, and read only where they own."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from corl_bench.methods.strategies.masks import TaskMasks
+
+
+def _toy():
+    torch.manual_seed(0)
+    return nn.Sequential(nn.Conv1d(3, 8, 5, padding=2), nn.Mish(), nn.Conv1d(8, 3, 5, padding=2))
+
+
+def test_masks_are_disjoint_and_share_the_capacity():
+    net = _toy()
+    masks = TaskMasks([net], num_tasks=3, seed=0)
+    for task in range(3):
+        masks.assign(task)
+    for owner in masks.owner:
+        counts = torch.bincount(owner.view(-1).long() + 1, minlength=4)
+        assert counts[0] <= 3  # rounding leaves at most a few positions free
+        assert abs(int(counts[1]) - int(counts[2])) <= 1 and abs(int(counts[2]) - int(counts[3])) <= 1
+    assert masks.free_fraction() < 0.01
+
+
+def test_training_a_later_task_leaves_earlier_kernel_weights_bit_identical():
+    net = _toy()
+    ema = copy.deepcopy(net)
+    masks = TaskMasks([net, ema], num_tasks=2, seed=0)
+    x = torch.randn(4, 3, 8)
+    finals = []
+    for task in range(2):
+        masks.assign(task)
+        masks.activate(task)
+        frozen = masks.snapshot()
+        optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, weight_decay=1e-2)  # decay touches all
+        for _ in range(5):
+            optimizer.zero_grad()
+            net(x).pow(2).mean().backward()
+            optimizer.step()
+            with torch.no_grad():  # an EMA that pulls every position toward the online net
+                for e, o in zip(masks.originals(1), masks.originals(0)):
+                    e.mul_(0.5).add_(0.5 * o)
+            masks.restore_outside(task, frozen)
+        finals.append([o.detach().clone() for o in masks.originals(0)] + [e.detach().clone()
+                                                                         for e in masks.originals(1)])
+    owners = masks.owner + masks.owner
+    for before, after, owner in zip(finals[0], finals[1], owners):
+        mine = owner == 0
+        assert torch.equal(before[mine], after[mine])      # task 0's positions untouched by task 1
+        assert not torch.equal(before[owner == 1], after[owner == 1])  # task 1 did learn
+
+
+def test_a_task_reads_only_its_own_positions():
+    net = _toy()
+    masks = TaskMasks([net], num_tasks=2, seed=1)
+    masks.assign(0)
+    masks.assign(1)
+    masks.activate(0)
+    x = torch.randn(2, 3, 8)
+    reference = net(x).detach()
+    with torch.no_grad():
+        for original, owner in zip(masks.originals(0), masks.owner):
+            original[owner != 0] = torch.randn_like(original[owner != 0]) * 100
+    assert torch.equal(reference, net(x).detach())
+    masks.activate(1)
+    assert not torch.allclose(reference, net(x).detach())
+
+
+def test_release_frees_low_magnitude_positions_when_capacity_runs_out():
+    net = _toy()
+    masks = TaskMasks([net], num_tasks=2, seed=0)  # planned for 2 tasks ...
+    masks.assign(0)
+    masks.assign(1)
+    before = [owner.clone() for owner in masks.owner]
+    masks.assign(2, release_fraction=0.5)         # ... a third one arrives
+    for old, owner, original in zip(before, masks.owner, masks.originals(0)):
+        magnitude = original.detach().abs()
+        assert (owner == 2).sum() > 0
+        for task in (0, 1):
+            released = (old == task) & (owner != task)
+            kept = owner == task
+            assert released.sum() > 0 and kept.sum() > 0
+            assert magnitude[kept].min() >= magnitude[released].max()  # the smallest went first

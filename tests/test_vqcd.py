@@ -1,0 +1,149 @@
+"""VQ-CD invariants on tiny synthetic data (no env rollouts): masks, QSA, inverse dynamics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from corl_bench.config import resolve_config
+from corl_bench.data.dataset import OfflineDataset
+from corl_bench.methods.registry import create_method
+from corl_bench.protocol.guard import TaskData
+from corl_bench.sequences import get_sequence
+
+SMOKE = ["run.steps_per_task=6", "alignment.steps=5", "alignment.batch_size=16", "learner.batch_size=8",
+         "learner.ema_start=2", "learner.ema_every=1"]
+
+
+def _synthetic(task, episodes=3, length=12, seed=0):
+    rng = np.random.default_rng(seed + task.index)
+    return OfflineDataset.from_episodes([
+        {"observations": rng.standard_normal((length + 1, task.obs_dim)),
+         "actions": rng.uniform(-1, 1, (length, task.act_dim)),
+         "rewards": rng.standard_normal(length), "terminations": [False] * length,
+         "truncations": [False] * (length - 1) + [True]}
+        for _ in range(episodes)])
+
+
+def _method(sequence_name, extra=()):
+    sequence = get_sequence(sequence_name)
+    config = resolve_config("vqcd", sequence, "smoke", [*SMOKE, *extra])
+    return sequence, create_method(config, sequence, seed=0)
+
+
+def _learn(method, sequence, index, data):
+    task = sequence.tasks[index]
+    handle = TaskData([task], [data[index]], index)
+    method.learn_task(task, handle)
+    handle.revoke()
+
+
+def _kernels(method):
+    masks = method.strategy.masks
+    return [o.detach().clone() for n in range(len(masks.networks)) for o in masks.originals(n)]
+
+
+def _obs(task, seed=5):
+    return np.random.default_rng(seed).standard_normal((3, task.obs_dim)).astype(np.float32)
+
+
+def _run_d4rl(inverse_dynamics):
+    """VQ-CD on d4rl-m's three spaces (QSA active), recording state after each task."""
+    torch.set_num_threads(1)
+    sequence, method = _method("d4rl-m", [f"strategy.inverse_dynamics={inverse_dynamics}"])
+    data = [_synthetic(t) for t in sequence.tasks]
+    record = []
+    for index in range(3):
+        _learn(method, sequence, index, data)
+        record.append({
+            "kernels": _kernels(method),
+            "actions": [method.act(_obs(sequence.tasks[j]), j) for j in range(index + 1)],
+            "qsa": [{k: v.clone() for k, v in method.alignment.qsa.tasks[j].state_dict().items()}
+                    for j in range(index + 1)],
+            "owner": [o.clone() for o in method.strategy.masks.owner],
+        })
+    return sequence, method, record
+
+
+@pytest.fixture(scope="module")
+def d4rl_run():
+    """Inverse dynamics per task: nothing a task uses is touched by later tasks."""
+    return _run_d4rl("per_task")
+
+
+def test_masks_of_different_tasks_are_disjoint(d4rl_run):
+    _, method, _ = d4rl_run
+    for owner in method.strategy.masks.owner:
+        counts = torch.bincount(owner.view(-1).long() + 1, minlength=4)[1:]
+        assert (counts > 0).all()  # every task owns positions in every layer, and each position one task
+
+
+def test_earlier_tasks_kernel_weights_are_bit_identical_after_later_tasks(d4rl_run):
+    _, method, record = d4rl_run
+    owners = method.strategy.masks.owner * len(method.strategy.masks.networks)
+    for k in range(2):
+        for before, after, owner in zip(record[k]["kernels"], record[2]["kernels"], owners):
+            earlier = (owner >= 0) & (owner <= k)
+            assert torch.equal(before[earlier], after[earlier])
+
+
+def test_the_assembled_model_acts_as_the_model_right_after_each_task(d4rl_run):
+    sequence, method, record = d4rl_run
+    for j in range(3):
+        now = method.act(_obs(sequence.tasks[j]), j)
+        assert now.shape == (3, sequence.tasks[j].act_dim)
+        np.testing.assert_array_equal(now, record[j]["actions"][j])
+
+
+def test_a_shared_inverse_dynamics_model_is_a_source_of_forgetting():
+    """The paper's setting: later tasks retrain the inverse dynamics, so task 0's actions move
+    although its masked kernels do not (what `inverse_dynamics: per_task` removes)."""
+    sequence, method, record = _run_d4rl("shared")
+    assert not np.array_equal(method.act(_obs(sequence.tasks[0]), 0), record[0]["actions"][0])
+
+
+def test_earlier_qsa_modules_are_unchanged(d4rl_run):
+    _, method, record = d4rl_run
+    for j in range(2):
+        for key, value in record[j]["qsa"][j].items():
+            assert torch.equal(value, method.alignment.qsa.tasks[j].state_dict()[key])
+
+
+def test_a_task_reads_only_its_own_kernel_positions(d4rl_run):
+    sequence, method, _ = d4rl_run
+    task = sequence.tasks[0]
+    before = method.act(_obs(task), 0)
+    masks = method.strategy.masks
+    saved = _kernels(method)
+    with torch.no_grad():
+        for n in range(len(masks.networks)):
+            for original, owner in zip(masks.originals(n), masks.owner):
+                original[owner != 0] += 5.0
+    masks.active = None  # force re-activation
+    after = method.act(_obs(task), 0)
+    with torch.no_grad():
+        for original, value in zip([o for n in range(len(masks.networks)) for o in masks.originals(n)], saved):
+            original.copy_(value)
+    np.testing.assert_array_equal(before, after)
+
+
+@pytest.mark.parametrize("mode", ["shared", "per_task", "frozen_after_first"])
+def test_inverse_dynamics_options(mode):
+    torch.set_num_threads(1)
+    sequence, method = _method("cw3", [f"strategy.inverse_dynamics={mode}"])
+    assert method.alignment.name == "none"  # QSA is skipped where all tasks share one space
+    data = [_synthetic(t) for t in sequence.tasks]
+    _learn(method, sequence, 0, data)
+    inverse = method.strategy.learner.inverse_dynamics
+    after_first = [p.detach().clone() for p in inverse.parameters()]
+    _learn(method, sequence, 1, data)
+    method.strategy.learner_for(0)  # swap task 0's copies back in
+    same = all(torch.equal(a, b) for a, b in zip(after_first, inverse.parameters()))
+    assert same == (mode in ("per_task", "frozen_after_first"))
+
+
+def test_parameter_count_is_reported(d4rl_run):
+    _, method, _ = d4rl_run
+    footprint = method.footprint()
+    assert footprint.parameters > footprint.trainable_parameters > 0  # per-task copies are counted
