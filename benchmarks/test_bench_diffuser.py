@@ -71,3 +71,34 @@ def test_act(benchmark, size, num_envs):
     benchmark.pedantic(lambda: learner.predict(observations, generator=generator), rounds=5, iterations=1)
     benchmark.extra_info["ddim_steps"] = len(range(0, CONFIGS[size]["n_diffusion_steps"], CONFIGS[size]["ddim_stride"]))
     benchmark.extra_info["env_steps_per_second"] = num_envs / benchmark.stats.stats.mean
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_masked_update_overhead(benchmark, masked):
+    """SWA's cost: the same quick-size update with and without the task masks (parametrized
+    conv kernels plus the restore-outside-the-mask step after the optimizer). The ratio of
+    the two means is the masking overhead."""
+    from corl_bench.methods.strategies.masks import TaskMasks
+
+    learner = _learner("quick")
+    batch = _batch(CONFIGS["quick"]["horizon"])
+    masks = None
+    if masked:
+        masks = TaskMasks([learner.unet, learner.ema_unet], num_tasks=3, seed=0)
+        masks.assign(0)
+        masks.activate(0)
+        frozen = masks.snapshot()
+    optimizer = torch.optim.Adam([p for p in learner.parameters() if p.requires_grad], lr=2e-4)
+
+    def update():
+        loss = learner.loss(batch)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        learner.after_step()
+        if masks is not None:
+            masks.restore_outside(0, frozen)
+
+    update()
+    benchmark.pedantic(update, rounds=5, iterations=1)
+    benchmark.extra_info["masked"] = masked
