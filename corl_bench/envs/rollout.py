@@ -49,9 +49,11 @@ def run_episodes(
     seeds: list[int],
     record: bool = False,
     max_transitions: int | None = None,
+    observe: Callable[[np.ndarray, np.ndarray], None] | None = None,
 ) -> list[Episode]:
     """Run one episode per seed (or until ``max_transitions`` steps, cutting the episodes
-    still running then, marked as truncated). Returns the episodes in completion order."""
+    still running then, marked as truncated). Returns the episodes in completion order.
+    ``observe(rewards, restarted)`` is told after every step which slots start anew."""
     n = venv.num_envs
     queue = list(seeds)
     slots: list[Episode | None] = [None] * n
@@ -105,6 +107,8 @@ def run_episodes(
                     finished.append(episode)
             return finished
         done = np.logical_or(terminated, truncated)
+        if observe is not None:
+            observe(np.asarray(rewards, dtype=np.float64), done)
         if not done.any():
             continue
         new_seeds = [0] * n

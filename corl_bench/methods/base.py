@@ -66,6 +66,14 @@ class Method(ABC):
     def act(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
         """Batched deterministic actions for raw observations of task ``task_id``."""
 
+    def begin_episodes(self, count: int, task_id: int | None) -> None:
+        """Evaluation of ``count`` parallel episodes starts (history-based methods reset)."""
+        return None
+
+    def observe(self, rewards: np.ndarray, restarted: np.ndarray) -> None:
+        """After each evaluation step: the rewards, and which env slots begin a new episode."""
+        return None
+
     @abstractmethod
     def state_dict(self) -> dict: ...
 

@@ -55,9 +55,12 @@ class ComposedMethod(Method):
         sequence learners (``batch_kind = "windows"``)."""
         device = self.device
         align = self.alignment
-        if getattr(self.learner_cls, "batch_kind", "transitions") == "windows":
-            raw = data.sample_windows(batch_size, int(self.learner_config.get("horizon", 8)), rng, position,
-                                      float(self.learner_config.get("discount", 1.0)))
+        kind = getattr(self.learner_cls, "batch_kind", "transitions")
+        discount = float(self.learner_config.get("discount", 1.0))
+        if kind == "windows":
+            raw = data.sample_windows(batch_size, int(self.learner_config.get("horizon", 8)), rng, position, discount)
+        elif kind == "segments":
+            raw = data.sample_segments(batch_size, int(self.learner_config.get("context", 5)), rng, position, discount)
         else:
             raw = data.sample(batch_size, rng, position=position)
         task_id = int(raw["task"][0])
@@ -68,6 +71,10 @@ class ComposedMethod(Method):
             "action_mask": mask,
             "task": raw["task"],
         }
+        if kind == "segments":
+            batch["action_mask"] = batch["action_mask"] * raw["mask"][..., None]
+            batch.update(rewards=raw["rewards"], returns_to_go=raw["returns_to_go"],
+                         timesteps=raw["timesteps"], mask=raw["mask"])
         if "window" in raw:
             batch["window"] = align.observations(raw["window"], task_id)
             batch["obs"] = batch["observations"]
@@ -109,10 +116,27 @@ class ComposedMethod(Method):
         self.strategy.on_task_end(self._task, self._data)
         self._data = None  # the handle is revoked by the driver; drop our reference too
 
+    # evaluation-time context for learners that act on histories (batch_kind "segments")
+    def begin_episodes(self, count: int, task_id: int | None) -> None:
+        if getattr(self.learner_cls, "batch_kind", "") == "segments":
+            from corl_bench.methods.history import EpisodeHistory
+
+            target = self.learner_config.get("target_return", 1.0)
+            if isinstance(target, dict):
+                target = target.get(self.sequence.tasks[task_id].name, 1.0) if task_id is not None else 1.0
+            self._history = EpisodeHistory(count, int(self.learner_config.get("context", 5)),
+                                           self.alignment.obs_dim, self.alignment.act_dim, float(target))
+
+    def observe(self, rewards: np.ndarray, restarted: np.ndarray) -> None:
+        if getattr(self, "_history", None) is not None:
+            self._history.observe(rewards, restarted)
+
     @torch.no_grad()
     def act(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
         learner = self.strategy.learner_for(task_id)
         learner.eval()
+        if getattr(self, "_history", None) is not None:
+            return self._act_on_history(learner, observations, task_id)
         aligned = torch.as_tensor(self.alignment.observations(observations, task_id), device=self.device)
         task = None
         if learner.needs_task_id:
@@ -122,6 +146,23 @@ class ComposedMethod(Method):
         generator = torch.Generator(device=self.device).manual_seed(self.seed * 1009 + (task_id or 0))
         actions = learner.predict(aligned, task, generator=generator).cpu().numpy()
         return self.alignment.decode_actions(actions, task_id)
+
+    def _act_on_history(self, learner, observations: np.ndarray, task_id: int | None) -> np.ndarray:
+        history = self._history
+        history.push_observation(self.alignment.observations(observations, task_id))
+        device = self.device
+        segment = {
+            "observations": torch.as_tensor(history.observations, device=device),
+            "actions": torch.as_tensor(history.actions, device=device),
+            "returns_to_go": torch.as_tensor(history.returns_to_go, device=device),
+            "rewards": torch.as_tensor(history.rewards, device=device),
+            "timesteps": torch.as_tensor(history.timesteps, device=device),
+            "mask": torch.as_tensor(history.mask(), device=device),
+            "task": torch.full((len(observations),), int(task_id or 0), dtype=torch.long, device=device),
+        }
+        aligned = learner.predict_segment(segment).cpu().numpy()
+        history.set_last_action(aligned)
+        return self.alignment.decode_actions(aligned, task_id)
 
     def state_dict(self) -> dict:
         return {

@@ -11,15 +11,17 @@ from corl_bench.sequences import SequenceSpec
 
 def _learners() -> dict:
     from corl_bench.methods.learners.diffuser import DiffuserLearner
+    from corl_bench.methods.learners.dt import DecisionTransformerLearner
 
-    return {**LEARNERS, "diffuser": DiffuserLearner}
+    return {**LEARNERS, "diffuser": DiffuserLearner, "dt": DecisionTransformerLearner}
 
 
 def _strategies() -> dict:
     from corl_bench.methods.strategies.basic import STRATEGIES
     from corl_bench.methods.strategies.masks import SelectiveWeights
+    from corl_bench.methods.strategies.modulation_pool import ModulationPool
 
-    return {**STRATEGIES, "masks": SelectiveWeights}
+    return {**STRATEGIES, "masks": SelectiveWeights, "modulation_pool": ModulationPool}
 
 
 def learner_class(name: str):

@@ -87,7 +87,10 @@ class Evaluator:
         def act(observations, _rngs):  # the method's actions are deterministic
             return np.asarray(method.act(observations, task_id))[:, : task.act_dim]
 
-        episodes = run_episodes(self._venv(task), act, eval_episode_seeds(self.run_seed, task.index, self.episodes))
+        venv = self._venv(task)
+        method.begin_episodes(venv.num_envs, task_id)
+        episodes = run_episodes(venv, act, eval_episode_seeds(self.run_seed, task.index, self.episodes),
+                                observe=method.observe)
         self.env_steps += sum(e.length for e in episodes)
         self.seconds += time.perf_counter() - started
         returns = np.array([e.episode_return for e in sorted(episodes, key=lambda e: e.seed)])

@@ -152,3 +152,36 @@ class TaskData:
         """Copies of the observation and action arrays (fitting normalizers, QSA)."""
         data = self._check()[position]
         return {"observations": data.observations.copy(), "actions": data.actions.copy()}
+
+    def sample_segments(
+        self, batch_size: int, context: int, rng: np.random.Generator, position: int = 0, discount: float = 1.0
+    ) -> dict[str, np.ndarray]:
+        """Trajectory segments for Decision-Transformer-style learners: ``context`` steps
+        ending at a uniformly drawn transition (left-padded with zeros, ``mask`` 0 there),
+        with raw returns-to-go, rewards and the timestep of each step within its episode."""
+        data = self._check()[position]
+        key = ("segments", position, float(discount))
+        if key not in self._window_cache:
+            starts = np.repeat(data.episode_starts, data.episode_lengths)
+            self._window_cache[key] = (data.returns_to_go(discount).astype(np.float32), starts)
+        rtg, episode_start = self._window_cache[key]
+        end = rng.integers(0, data.size, size=batch_size)
+        index = end[:, None] - np.arange(context - 1, -1, -1)[None, :]
+        mask = index >= episode_start[end][:, None]
+        safe = np.where(mask, index, end[:, None])
+        zero = ~mask
+        observations = data.observations[safe]
+        actions = data.actions[safe]
+        rewards = data.rewards[safe]
+        returns = rtg[safe]
+        timesteps = safe - episode_start[end][:, None]
+        observations[zero], actions[zero], rewards[zero], returns[zero], timesteps[zero] = 0, 0, 0, 0, 0
+        return {
+            "observations": observations,
+            "actions": actions,
+            "rewards": rewards,
+            "returns_to_go": returns,
+            "timesteps": timesteps.astype(np.int64),
+            "mask": mask,
+            "task": np.full(batch_size, self._tasks[position].index, dtype=np.int64),
+        }

@@ -1,0 +1,53 @@
+# l2m: L2M (Schmied et al., "Learning to Modulate pre-trained Models in RL", NeurIPS 2023;
+# github ml-jku/L2M): a Decision Transformer backbone, frozen during the continual phase,
+# modulated by a pool of LoRA adapters picked per sample by key matching (task-agnostic).
+name: l2m
+description: L2M - frozen Decision Transformer + a pool of LoRA modulators chosen by key matching
+method:
+  alignment: pad                # L2M: states zero-padded to a fixed width, actions padded + masked
+  learner: dt                   # L2M: multi-domain Decision Transformer (GPT-2 style)
+  strategy: modulation_pool     # L2M: modulation pool (LoRA + learned keys)
+alignment:
+  obs_width: null               # L2M pads to 204 (DMControl + Meta-World keys); null = the sequence's widest observation
+  normalize: false              # L2M: raw states
+learner:
+  layers: 6                     # L2M: 6 layers ...
+  heads: 12                     # ... 12 heads ...
+  hidden: 768                   # ... hidden 768 ("40M" backbone)
+  context: 5                    # L2M: context of 5 timesteps
+  max_episode_length: 1000      # L2M: timestep embedding up to 1000
+  dropout: 0.1                  # L2M / GPT-2 default
+  bins: 64                      # L2M: 64 action bins over [-1, 1]
+  decode: lower                 # L2M: a token decodes to its bin's lower edge ("center" available)
+  return_scale: 1000.0          # corl-bench: returns-to-go divided by this (L2M scales per domain)
+  target_return: 2000.0         # corl-bench: Meta-World 200-step returns stay below ~1600 in our expert data
+  discount: 1.0                 # Decision Transformer: undiscounted returns-to-go
+  lr: 1.0e-4                    # L2M: AdamW lr 1e-4 ...
+  weight_decay: 1.0e-2          # ... weight decay 1e-2
+  grad_clip: 0.25               # L2M: grad-norm clip 0.25
+  batch_size: 256               # L2M: batch 256
+strategy:
+  pool_size: 30                 # L2M: pool of 30 modulators
+  rank: 8                       # L2M: LoRA rank 8 on Q, V and the MLP up-projection
+  alpha: null                   # L2M: alpha = 2 * rank
+  pull_coefficient: 0.5         # L2M: key pull loss coefficient 0.5
+  count_penalty: true           # L2M: inverse-usage penalty on matching for tasks after the first
+  backbone: first-task          # corl-bench deviation: train the backbone on task 1, then freeze (L2M pre-trains on MT40/DMC)
+  backbone_path: null           # a pre-trained backbone (corl-bench pretrain) for backbone: pretrained
+  key_init: uniform             # L2M: keys U(-1, 1)
+  ff_source: output             # L2M's code: the MLP modulation reads the up-projection's output
+overrides:
+  d4rl-m: &d4rl_targets {learner.target_return: {hopper: 3234.3, walker2d: 4592.3, halfcheetah: 12135.0}}
+  d4rl-mr: *d4rl_targets        # D4RL expert reference returns as the return condition
+  d4rl-me: *d4rl_targets
+  d4rl-fr: *d4rl_targets
+presets:
+  smoke: {learner.layers: 1, learner.heads: 2, learner.hidden: 32, strategy.pool_size: 4, strategy.rank: 2}
+  quick: {learner.layers: 2, learner.heads: 4, learner.hidden: 128, strategy.pool_size: 10}
+deviations:
+  - "backbone first-task: without pre-training data the backbone is trained on the first task and then frozen; L2M pre-trains it for 1M steps on tasks outside the sequence"
+  - "no learning-rate warmup/cosine schedule in the continual phase"
+  - "the feed-forward modulation follows L2M's code (from the up-projection's output), not textbook LoRA"
+search_space:
+  learner.lr: {type: float, low: 3.0e-5, high: 3.0e-4, log: true}      # around L2M's 1e-4
+  strategy.rank: {type: categorical, choices: [4, 8, 16]}              # L2M: 8

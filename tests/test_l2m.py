@@ -1,0 +1,337 @@
+"""L2M parts: the action tokenizer, the ``dt`` learner and the ``modulation_pool`` strategy.
+
+Tiny models on synthetic segments (hidden 32, 2 layers, 2 heads, context 3; pool 4, rank
+2; observations of width 5; 3 real action dimensions padded to 4). Two clearly different
+tasks: states ~ N(+3, 1) and ~ N(-3, 1).
+"""
+
+from __future__ import annotations
+
+import os
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from corl_bench.methods.learners.dt import DecisionTransformerLearner, LoRALinear
+from corl_bench.methods.strategies.modulation_pool import ModulationPool
+from corl_bench.methods.tokenizer import ActionTokenizer
+
+os.environ.setdefault("CORL_BENCH_THREADS", "1")
+torch.set_num_threads(1)
+
+OBS, ACT, TASK_ACT, CONTEXT = 5, 4, 3, 3
+TINY = {"hidden": 32, "layers": 2, "heads": 2, "context": CONTEXT, "dropout": 0.0,
+        "lr": 3e-3, "batch_size": 64, "max_episode_length": 50}
+POOL = {"pool_size": 4, "rank": 2}
+MEANS = {0: 3.0, 1: -3.0}
+
+
+def make_batch(task_id: int, batch: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """Left-padded segments like TaskData.sample_segments after the pad alignment."""
+    weights = torch.randn(TASK_ACT, OBS, generator=torch.Generator().manual_seed(100 + task_id))
+    observations = torch.randn(batch, CONTEXT, OBS, generator=generator) + MEANS[task_id]
+    actions = torch.zeros(batch, CONTEXT, ACT)
+    actions[..., :TASK_ACT] = torch.tanh(0.3 * observations @ weights.t())
+    actions[..., TASK_ACT:] = torch.rand(batch, CONTEXT, ACT - TASK_ACT, generator=generator) * 2 - 1
+    padded = torch.randint(0, CONTEXT, (batch,), generator=generator)
+    mask = torch.arange(CONTEXT)[None, :] >= padded[:, None]
+    start = torch.randint(0, 40, (batch,), generator=generator)
+    timesteps = (start[:, None] + torch.arange(CONTEXT)[None, :] - padded[:, None]).clamp_min(0)
+    rewards = torch.rand(batch, CONTEXT, generator=generator)
+    returns = torch.rand(batch, CONTEXT, generator=generator) * 10
+    action_mask = torch.zeros(batch, CONTEXT, ACT)
+    action_mask[..., :TASK_ACT] = 1.0
+    action_mask = action_mask * mask[..., None]
+    zero = ~mask
+    observations[zero], actions[zero], rewards[zero], returns[zero] = 0.0, 0.0, 0.0, 0.0
+    timesteps[zero] = 0
+    return {"observations": observations, "actions": actions, "action_mask": action_mask,
+            "rewards": rewards, "returns_to_go": returns, "timesteps": timesteps.long(),
+            "mask": mask, "task": torch.full((batch,), task_id, dtype=torch.long)}
+
+
+def eval_segment(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """What the harness passes at evaluation: no action mask, the last step's action and
+    reward unknown (zeros)."""
+    segment = {k: v.clone() for k, v in batch.items() if k != "action_mask"}
+    segment["actions"][:, -1] = 0.0
+    segment["rewards"][:, -1] = 0.0
+    return segment
+
+
+class FakeMethod:
+    """What a Strategy reads from its ComposedMethod."""
+
+    def __init__(self, learner_config: dict, num_tasks: int = 2, seed: int = 0):
+        self.seed = seed
+        self.learner_config = learner_config
+        self.optimizer = None
+        self.sequence = SimpleNamespace(tasks=[SimpleNamespace(index=i, name=f"task{i}")
+                                               for i in range(num_tasks)])
+
+    def new_learner(self, key: int):
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed * 1_000_003 + key)
+            return DecisionTransformerLearner(OBS, ACT, len(self.sequence.tasks), self.learner_config)
+
+    def reset_optimizer(self, learner) -> None:
+        self.optimizer = torch.optim.Adam(learner.parameters(), lr=1e-3)
+
+
+def train_task(method: FakeMethod, strategy: ModulationPool, task_id: int, steps: int, seed: int) -> None:
+    """ComposedMethod.train_steps' loop, driven by hand."""
+    task = method.sequence.tasks[task_id]
+    generator = torch.Generator().manual_seed(seed)
+    strategy.on_task_start(task, None)
+    learner = strategy.learner_for(task_id)
+    learner.train()
+    for _ in range(steps):
+        batch = make_batch(task_id, 32, generator)
+        loss = learner.loss(batch) + strategy.penalty(learner)
+        method.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        strategy.after_backward(learner)
+        torch.nn.utils.clip_grad_norm_(learner.parameters(), 0.25)
+        method.optimizer.step()
+        strategy.after_step(learner)
+    strategy.on_task_end(task, None)
+
+
+def adapter_tensors(learner, index: int) -> list[torch.Tensor]:
+    tensors = [learner.selector.keys[index].detach().clone()]
+    for layer in learner.lora_layers():
+        tensors += [layer.lora_A[index].detach().clone(), layer.lora_B[index].detach().clone()]
+    return tensors
+
+
+def used(strategy: ModulationPool, task_id: int) -> set[int]:
+    return {i for i, count in enumerate(strategy.usage[task_id]) if count > 0}
+
+
+@pytest.fixture(scope="module")
+def continual():
+    """Task 0 (backbone + pool, first-task mode), then task 1 (pool only)."""
+    method = FakeMethod(dict(TINY))
+    strategy = ModulationPool(method, dict(POOL))
+    strategy.setup()
+    learner = strategy.learner
+    train_task(method, strategy, 0, steps=50, seed=1)
+    after_task0 = {n: p.detach().clone() for n, p in learner.backbone_named_parameters()}
+    modulators0 = {i: adapter_tensors(learner, i) for i in used(strategy, 0)}
+    train_task(method, strategy, 1, steps=50, seed=2)
+    return SimpleNamespace(method=method, strategy=strategy, learner=learner,
+                           after_task0=after_task0, modulators0=modulators0)
+
+
+# --------------------------------------------------------------------------------------
+def test_tokenizer_round_trip_within_one_bin():
+    tokenizer = ActionTokenizer()
+    assert tokenizer.vocab_size == 65 and tokenizer.pad_token == 64
+    actions = torch.cat([torch.rand(10_000) * 2 - 1, torch.tensor([-1.0, 1.0, 0.0, 0.99999, -0.99999])])
+    tokens = tokenizer.encode(actions)
+    assert tokens.dtype == torch.long and int(tokens.min()) >= 0 and int(tokens.max()) <= 63
+    assert torch.all((tokenizer.decode(tokens) - actions).abs() <= 2 / 64 + 1e-6)
+    # L2M's rule: floor((a + 1) / (2 / 64)), clamped; lower edge decoding
+    assert tokenizer.encode(torch.tensor([-1.0, 1.0, 0.0])).tolist() == [0, 63, 32]
+    assert tokenizer.decode(torch.tensor([0, 32, 63])).tolist() == [-1.0, 0.0, 1 - 2 / 64]
+    center = ActionTokenizer(decode="center")
+    assert torch.all((center.decode(center.encode(actions)) - actions).abs() <= 1 / 64 + 1e-6)
+    # decoded values encode back to their own token; masked entries are the pad token
+    every = torch.arange(64)
+    assert torch.equal(tokenizer.encode(tokenizer.decode(every)), every)
+    assert torch.equal(center.encode(center.decode(every)), every)
+    masked = tokenizer.encode(torch.zeros(2, 3), mask=torch.tensor([[1, 1, 0], [0, 1, 1]]))
+    assert masked.tolist() == [[32, 32, 64], [64, 32, 32]]
+    assert tokenizer.decode(torch.tensor([64])).tolist() == [0.0]
+    with pytest.raises(ValueError):
+        ActionTokenizer(decode="upper")
+
+
+def test_padded_action_tokens_add_nothing_to_the_loss():
+    learner = FakeMethod(dict(TINY)).new_learner(0)
+    batch = make_batch(0, 32, torch.Generator().manual_seed(0))
+    loss = learner.loss(batch)
+    changed = dict(batch)
+    noise = torch.rand(batch["actions"].shape, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    changed["actions"] = torch.where(batch["action_mask"] > 0, batch["actions"], noise)
+    assert not torch.equal(changed["actions"], batch["actions"])
+    assert torch.equal(learner.loss(changed), loss)
+    # while a real action dimension does count
+    real = dict(batch)
+    real["actions"] = torch.where(batch["action_mask"] > 0, -batch["actions"], batch["actions"])
+    assert not torch.equal(learner.loss(real), loss)
+
+
+def test_backbone_is_frozen_in_the_continual_phase(continual):
+    assert continual.strategy.frozen
+    for name, param in continual.learner.backbone_named_parameters():
+        assert not param.requires_grad, name
+        assert torch.equal(param, continual.after_task0[name]), name
+    # ...and the continual phase did train something: task 1's modulator
+    adapter = continual.strategy.selection_history[1]
+    assert any(layer.lora_B[adapter].abs().sum() > 0 for layer in continual.learner.lora_layers())
+
+
+def test_earlier_modulators_unchanged_and_tasks_pick_different_ones(continual):
+    strategy = continual.strategy
+    assert set(strategy.selection_history) == {0, 1}
+    assert strategy.selection_history[0] != strategy.selection_history[1]
+    assert used(strategy, 0).isdisjoint(used(strategy, 1))  # the count penalty at work
+    for index, before in continual.modulators0.items():
+        for old, new in zip(before, adapter_tensors(continual.learner, index)):
+            assert torch.equal(old, new)
+
+
+def test_key_matching_picks_each_tasks_modulator_on_held_out_states(continual):
+    learner = continual.learner
+    learner.eval()
+    for task_id in (0, 1):
+        segment = eval_segment(make_batch(task_id, 200, torch.Generator().manual_seed(50 + task_id)))
+        picked = learner.select_adapters(segment)
+        right = torch.tensor([int(i) in used(continual.strategy, task_id) for i in picked])
+        assert right.float().mean() >= 0.95, (task_id, picked.tolist())
+        mode = int(torch.mode(picked).values)
+        assert mode == continual.strategy.selection_history[task_id]
+
+
+def _check_argmax_decoding(learner, segment):
+    learner.eval()
+    actions = learner.predict_segment(segment)
+    assert actions.shape == (segment["observations"].shape[0], ACT)
+    assert actions.dtype == torch.float32
+    assert float(actions.min()) >= -1.0 and float(actions.max()) <= 1.0
+    # teacher forcing the predicted tokens reproduces every autoregressive argmax
+    tokenizer = learner.tokenizer
+    real = learner._eval_action_dims(segment, learner.select_adapters(segment))
+    tokens = tokenizer.encode(segment["actions"], real)
+    tokens[:, -1] = tokenizer.encode(actions, real[:, -1])
+    with torch.no_grad():
+        logits = learner.action_logits(segment, tokens, training=False)
+    now = real[:, -1]
+    assert torch.equal(logits[:, -1].argmax(-1)[now], tokens[:, -1][now])
+    assert torch.equal(actions, tokenizer.decode(tokens[:, -1]))
+    return actions, now
+
+
+def test_predict_segment_is_argmax_decoding(continual):
+    segment = eval_segment(make_batch(0, 16, torch.Generator().manual_seed(7)))
+    # bare backbone (no pool): every dimension is predicted
+    bare = FakeMethod(dict(TINY)).new_learner(3)
+    _, now = _check_argmax_decoding(bare, segment)
+    assert bool(now.all())
+    # with the trained pool: the selected adapter saw 3 real dims, the 4th comes back 0
+    actions, now = _check_argmax_decoding(continual.learner, segment)
+    assert bool(now[:, :TASK_ACT].all()) and not bool(now[:, TASK_ACT:].any())
+    assert torch.all(actions[:, TASK_ACT:] == 0)
+    with pytest.raises(NotImplementedError, match="predict_segment"):
+        bare.predict(segment["observations"][:, -1], None)
+
+
+def test_lora_layer_per_sample_adapters_match_a_loop():
+    torch.manual_seed(0)
+    for source in ("input", "output"):
+        layer = LoRALinear(torch.nn.Linear(6, 8), source=source)
+        layer.add_adapters(3, rank=2, alpha=4)
+        for b in layer.lora_B:
+            torch.nn.init.normal_(b)
+        x = torch.randn(5, 4, 6)
+        index = torch.tensor([2, 0, 2, 1, 0])
+        ids, inverse = torch.unique(index, return_inverse=True)
+        layer.set_selection(ids.tolist(), inverse)
+        batched = layer(x)
+        for n in range(5):
+            a, b = layer.lora_A[int(index[n])], layer.lora_B[int(index[n])]
+            base = layer.base(x[n])
+            src = x[n] if source == "input" else base
+            assert torch.allclose(batched[n], base + 2.0 * src @ a.t() @ b.t(), atol=1e-5)
+        layer.set_selection(None, None)
+        assert torch.equal(layer(x), layer.base(x))
+
+
+def test_scale_width_and_config_defaults():
+    scaled = DecisionTransformerLearner.scale_width({"hidden": 768, "heads": 12}, 32)
+    assert scaled["hidden"] == 32 and 32 % scaled["heads"] == 0 and scaled["heads"] == 8
+    learner = FakeMethod(dict(TINY)).new_learner(0)
+    assert learner.config["target_return"] == 1.0 and learner.config["grad_clip"] == 0.25
+    assert learner.needs_task_id is False and learner.tokens_per_step == ACT + 3
+
+
+# --------------------------------------------------------------------------------------
+class FakeTaskData:
+    """The TaskData.sample_segments contract, on raw (unpadded) task spaces."""
+
+    def __init__(self, task_id: int):
+        self.task_id = task_id
+
+    def sample_segments(self, batch_size, context, rng, position=0, discount=1.0):
+        seed = int(rng.integers(0, 2**31))
+        batch = make_batch(self.task_id, batch_size, torch.Generator().manual_seed(seed))
+        raw = {k: v.numpy() for k, v in batch.items() if k != "action_mask"}
+        raw["observations"] = raw["observations"].astype(np.float32)
+        raw["actions"] = raw["actions"][..., :TASK_ACT].astype(np.float32)
+        return raw
+
+
+def test_composed_method_runs_the_pool(monkeypatch):
+    from corl_bench.methods import registry
+    from corl_bench.methods.composed import ComposedMethod
+
+    learners, strategies = registry._learners(), registry._strategies()
+    monkeypatch.setattr(registry, "_learners", lambda: {**learners, "dt": DecisionTransformerLearner})
+    monkeypatch.setattr(registry, "_strategies", lambda: {**strategies, "modulation_pool": ModulationPool})
+    tasks = [SimpleNamespace(index=i, name=f"task{i}", obs_dim=OBS, act_dim=TASK_ACT) for i in range(2)]
+    sequence = SimpleNamespace(name="fake", tasks=tasks, max_obs_dim=OBS, max_act_dim=ACT,
+                               shared_spaces=True)
+    config = {"method": {"name": "l2m", "alignment": "pad", "learner": "dt", "strategy": "modulation_pool"},
+              "alignment": {}, "learner": {**TINY, "batch_size": 16, "grad_clip": 0.25},
+              "strategy": dict(POOL), "run": {"steps_per_task": 3}}
+
+    def build():
+        return ComposedMethod(sequence, config, seed=0)
+
+    method = build()
+    assert method.needs_task_id is False
+    for task in tasks:
+        method.learn_task(task, FakeTaskData(task.index))
+    assert isinstance(method.optimizer, torch.optim.AdamW)
+    assert set(method.strategy.selection_history) == {0, 1}
+
+    def rollout(m):
+        m.begin_episodes(2, None)
+        out = []
+        for step in range(4):
+            obs = np.full((2, OBS), 3.0 if step % 2 else -3.0, dtype=np.float32)
+            actions = m.act(obs, None)
+            assert actions.shape == (2, ACT) and np.all(np.abs(actions) <= 1.0)
+            m.observe(np.ones(2, dtype=np.float32), np.array([False, step == 2]))
+            out.append(actions)
+        return np.stack(out)
+
+    first = rollout(method)
+    restored = build()
+    restored.load_state_dict(method.state_dict())
+    assert restored.strategy.frozen and restored.strategy.selection_history == method.strategy.selection_history
+    np.testing.assert_array_equal(rollout(restored), first)
+    footprint = method.footprint()
+    assert footprint.parameters == sum(p.numel() for p in method.strategy.learner.parameters())
+
+
+def test_pretrained_backbone_is_loaded_and_frozen_from_the_first_task(tmp_path):
+    from corl_bench.errors import UsageError
+
+    source = FakeMethod(dict(TINY)).new_learner(5).state_dict()
+    path = tmp_path / "backbone.pt"
+    torch.save(source, path)
+    method = FakeMethod(dict(TINY))
+    strategy = ModulationPool(method, {**POOL, "backbone": "pretrained", "backbone_path": str(path)})
+    strategy.setup()
+    assert strategy.frozen
+    train_task(method, strategy, 0, steps=3, seed=0)
+    for name, param in strategy.learner.backbone_named_parameters():
+        assert not param.requires_grad and torch.equal(param, source[name]), name
+    with pytest.raises(UsageError, match="backbone_path"):
+        ModulationPool(method, {"backbone": "pretrained"})
+    with pytest.raises(UsageError, match="backbone"):
+        ModulationPool(method, {"backbone": "imagenet"})
