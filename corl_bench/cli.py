@@ -40,6 +40,15 @@ def _build_parser() -> argparse.ArgumentParser:
     listing = commands.add_parser("list", help="list methods or sequences")
     listing.add_argument("what", help="methods | seqs")
 
+    pretrain = commands.add_parser("pretrain", help="pre-train a method's backbone (L2M)")
+    pretrain.add_argument("--method", required=True)
+    pretrain.add_argument("--on", dest="source", required=True, help="mt40 | d4rl-other-levels | first-task")
+    pretrain.add_argument("--seq", required=True, help="the sequence the backbone is for (its widths)")
+    pretrain.add_argument("--preset", default="quick")
+    pretrain.add_argument("--set", dest="assignments", action="append", default=[], metavar="KEY=VALUE")
+    pretrain.add_argument("--limit", type=int, default=None, help="use only the first N pre-training tasks")
+    pretrain.add_argument("--no-progress", action="store_true")
+
     show = commands.add_parser("show", help="show a method's card")
     show.add_argument("what", help="method")
     show.add_argument("name")
@@ -202,7 +211,17 @@ def _behavior(args) -> int:
     return 0
 
 
-COMMANDS = {"run": _cmd_run, "report": _cmd_report, "list": _cmd_list, "show": _cmd_show, "data": _cmd_data}
+def _cmd_pretrain(args) -> int:
+    from corl_bench.pretraining import pretrain
+    from corl_bench.sequences import get_sequence
+
+    path = pretrain(args.method, args.source, get_sequence(args.seq), args.preset, args.assignments,
+                    progress=_progress(args), limit=args.limit)
+    print(f"backbone: {path}")
+    return 0
+
+
+COMMANDS = {"run": _cmd_run, "pretrain": _cmd_pretrain, "report": _cmd_report, "list": _cmd_list, "show": _cmd_show, "data": _cmd_data}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -95,6 +95,10 @@ def execute(plan: ExperimentPlan, progress: bool = True) -> list[RunOutcome]:
         "sequence": plan.sequence.name, "methods": plan.methods, "seeds": plan.seeds,
         "device": plan.device, "task_agnostic": plan.task_agnostic, "datasets": dataset_ids,
     })
+    from corl_bench.pretraining import resolve_backbone
+
+    for name, config in plan.configs.items():  # run pre-trains what it lacks
+        resolve_backbone(name, config, plan.sequence, config["provenance"]["preset"], progress)
     outcomes = []
     for seed in plan.seeds:
         for name in plan.methods:

@@ -17,6 +17,7 @@ PRESETS: dict[str, dict] = {
             "num_envs": 2,
             "dataset_episodes": 4,          # Meta-World: episodes per task
             "dataset_transitions": 2_000,   # MuJoCo / Ant-dir: transitions per task
+            "pretrain_steps": 20,           # backbone pre-training (L2M), all pre-training tasks together
         },
         "width": 32,
     },
@@ -28,6 +29,7 @@ PRESETS: dict[str, dict] = {
             "num_envs": 5,
             "dataset_episodes": 50,
             "dataset_transitions": 200_000,
+            "pretrain_steps": 5_000,
         },
         "width": None,
     },
@@ -39,6 +41,7 @@ PRESETS: dict[str, dict] = {
             "num_envs": 10,
             "dataset_episodes": 1000,
             "dataset_transitions": 1_000_000,  # D4RL: 1M transitions for medium and expert
+            "pretrain_steps": 1_000_000,       # L2M: 1M pre-training steps
         },
         "width": None,
     },

@@ -125,3 +125,11 @@ def get_sequence(name: str, path: Path | None = None) -> SequenceSpec:
     )
     return SequenceSpec(name=key, description=spec.get("description", ""), tasks=tasks,
                         pending=spec.get("pending"))
+
+
+def adhoc_sequence(name: str, env: str, task_names: list[str], quality: str | None = None,
+                   path: Path | None = None) -> SequenceSpec:
+    """A sequence not in sequences.yaml, from one env family's task names (pre-training sets)."""
+    envs = _raw_sequences(path)["envs"]
+    tasks = tuple(_task_from(t, i, envs, env, quality) for i, t in enumerate(task_names))
+    return SequenceSpec(name=name, description=f"ad-hoc: {len(tasks)} {env} tasks", tasks=tasks)

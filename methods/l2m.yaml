@@ -33,7 +33,8 @@ strategy:
   pull_coefficient: 0.5         # L2M: key pull loss coefficient 0.5
   count_penalty: true           # L2M: inverse-usage penalty on matching for tasks after the first
   backbone: first-task          # corl-bench deviation: train the backbone on task 1, then freeze (L2M pre-trains on MT40/DMC)
-  backbone_path: null           # a pre-trained backbone (corl-bench pretrain) for backbone: pretrained
+  backbone_path: null           # a pre-trained backbone file; null = the cached one of `corl-bench pretrain`
+  pretrain_source: null         # for backbone: pretrained; null = mt40 on CW (as L2M), d4rl-other-levels on D4RL
   key_init: uniform             # L2M: keys U(-1, 1)
   ff_source: output             # L2M's code: the MLP modulation reads the up-projection's output
 overrides:
