@@ -114,11 +114,13 @@ def _cmd_list(args) -> int:
     if args.what == "methods":
         from corl_bench.methods.registry import describe, method_names
 
-        print(f"{'method':<14}{'alignment':<11}{'learner':<9}{'strategy':<11}{'kind':<11}description")
-        for name in method_names():
-            d = describe(name)
+        rows = [describe(name) for name in method_names()]
+        width = max(len(r["name"]) for r in rows) + 2
+        print(f"{'method':<{width}}{'alignment':<11}{'learner':<10}{'strategy':<16}{'kind':<11}description")
+        for d in rows:
             kind = "reference" if d["reference"] else "continual"
-            print(f"{name:<14}{d['alignment']:<11}{d['learner']:<9}{d['strategy']:<11}{kind:<11}{d['description']}")
+            print(f"{d['name']:<{width}}{d['alignment']:<11}{d['learner']:<10}{d['strategy']:<16}{kind:<11}"
+                  f"{d['description']}")
     elif args.what in ("seqs", "sequences"):
         from corl_bench.data.builders import missing_inputs
         from corl_bench.sequences import get_sequence, sequence_names

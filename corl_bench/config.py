@@ -19,25 +19,50 @@ from corl_bench.sequences import SequenceSpec
 CONFIG_SECTIONS = ("method", "alignment", "learner", "strategy", "run", "data")
 
 
-def card_names(cards_dir: Path = CARDS_DIR) -> list[str]:
+def _base_cards(cards_dir: Path) -> list[str]:
     return sorted(p.stem for p in cards_dir.glob("*.yaml") if not p.name.startswith("_"))
 
 
+def _raw(path: Path) -> dict:
+    return yaml.safe_load(path.read_text()) or {}
+
+
+def card_names(cards_dir: Path = CARDS_DIR) -> list[str]:
+    """Every method: each card, and each of its ``variants`` as ``<card>-<variant>``."""
+    names = []
+    for base in _base_cards(cards_dir):
+        names.append(base)
+        names += [f"{base}-{variant}" for variant in (_raw(cards_dir / f"{base}.yaml").get("variants") or {})]
+    return names
+
+
+def _split(name: str, cards_dir: Path) -> tuple[str, str | None]:
+    """``ewc-bc`` -> (``ewc``, ``bc``) when ewc.yaml declares that variant."""
+    if not name.startswith("_") and (cards_dir / f"{name}.yaml").exists():
+        return name, None
+    base, _, variant = name.rpartition("-")
+    if base and (cards_dir / f"{base}.yaml").exists() and variant in (_raw(cards_dir / f"{base}.yaml").get(
+            "variants") or {}):
+        return base, variant
+    raise unknown_choice("method", name, card_names(cards_dir))
+
+
 def card_path(name: str, cards_dir: Path = CARDS_DIR) -> Path:
-    path = cards_dir / f"{name}.yaml"
-    if name.startswith("_") or not path.exists():
-        raise unknown_choice("method", name, card_names(cards_dir))
-    return path
+    return cards_dir / f"{_split(name, cards_dir)[0]}.yaml"
 
 
 def card_text(name: str, cards_dir: Path = CARDS_DIR) -> str:
     """The card as written (sources are its comments), with the files it includes."""
     path = card_path(name, cards_dir)
     text = path.read_text()
-    include = (yaml.safe_load(text) or {}).get("include")
-    if include:
+    for include in _includes(_raw(path)):
         text += f"\n# ---- included from {include} ----\n" + (cards_dir / include).read_text()
     return text
+
+
+def _includes(card: dict) -> list[str]:
+    include = card.get("include") or []
+    return [include] if isinstance(include, str) else list(include)
 
 
 def deep_merge(base: dict, update: dict) -> dict:
@@ -50,11 +75,39 @@ def deep_merge(base: dict, update: dict) -> dict:
     return merged
 
 
+def _load_file(path: Path, cards_dir: Path, depth: int = 0) -> dict:
+    if depth > 5:
+        raise UsageError(f"{path.name}: includes nest too deep")
+    card = _raw(path)
+    merged: dict = {}
+    for include in _includes(card):  # later includes and the card itself win
+        merged = deep_merge(merged, _load_file(cards_dir / include, cards_dir, depth + 1))
+    card.pop("include", None)
+    return deep_merge(merged, card)
+
+
 def load_card(name: str, cards_dir: Path = CARDS_DIR) -> dict:
-    card = yaml.safe_load(card_path(name, cards_dir).read_text()) or {}
-    include = card.pop("include", None)
-    if include:
-        card = deep_merge(yaml.safe_load((cards_dir / include).read_text()) or {}, card)
+    """A card with its includes; a variant swaps in its learner part and applies its overrides."""
+    base, variant = _split(name, cards_dir)
+    card = _load_file(cards_dir / f"{base}.yaml", cards_dir)
+    variants = card.pop("variants", None) or {}
+    if variant is None:
+        return card
+    spec = dict(variants[variant])
+    for part_file in spec.pop("parts", []):  # swap whole sections (learner, alignment) and their scaling
+        part = _load_file(cards_dir / part_file, cards_dir)
+        sections = [k for k in ("learner", "alignment") if k in part]
+        presets = card.setdefault("presets", {})
+        for section in sections:
+            card[section] = part[section]
+            for preset in list(presets):
+                presets[preset] = {k: v for k, v in presets[preset].items() if not k.startswith(f"{section}.")}
+        for preset, values in (part.get("presets") or {}).items():
+            presets[preset] = {**presets.get(preset, {}), **values}
+    for dotted, value in spec.get("set", {}).items():
+        set_dotted(card, dotted, value)
+    card["description"] = spec.get("description", card.get("description", ""))
+    card["variant_of"] = base
     return card
 
 

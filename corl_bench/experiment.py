@@ -102,7 +102,9 @@ def execute(plan: ExperimentPlan, progress: bool = True) -> list[RunOutcome]:
     outcomes = []
     for seed in plan.seeds:
         for name in plan.methods:
-            path = run_dir(plan.out, plan.sequence.name, name, seed)
+            # task-agnostic runs sit beside the task-aware ones, so a report shows both
+            label = f"{name}-task-agnostic" if plan.task_agnostic else name
+            path = run_dir(plan.out, plan.sequence.name, label, seed)
             try:
                 outcome = run_method(name, plan.sequence, seed, _copy(plan.configs[name]), datasets, dataset_ids,
                                      path, plan.device, plan.task_agnostic, progress)

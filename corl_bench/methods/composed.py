@@ -187,10 +187,11 @@ class ComposedMethod(Method):
         parameters = sum(p.numel() for learner in learners for name, p in learner.named_parameters()
                          if not name.startswith("ema_"))
         kept = self.strategy.parameters_kept()
+        samples, sample_bytes = self.strategy.retained()
         return Footprint(
             parameters=parameters + self.alignment.parameters() + kept,
             trainable_parameters=parameters + self.alignment.parameters(),
-            retained_samples=0,
-            retained_bytes=0,
+            retained_samples=samples,
+            retained_bytes=sample_bytes,
             models=len(learners),
         )

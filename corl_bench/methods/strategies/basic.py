@@ -57,6 +57,10 @@ class Strategy:
         """Extra parameters the strategy stores (per-task copies), for the footprint."""
         return 0
 
+    def retained(self) -> tuple[int, int]:
+        """Samples kept across tasks and their bytes (replay memories), for the footprint."""
+        return 0, 0
+
     def on_task_end(self, task, data) -> None:
         """Importance estimates, pruning, memory updates go here."""
 

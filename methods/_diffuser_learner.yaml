@@ -1,0 +1,29 @@
+# The diffuser learner (VQ-CD's SWA planner without its masks), shared by vqcd and by every
+# diffuser-based baseline so that the continual strategy is the only difference between them.
+# Sources: VQ-CD Table 3 (arXiv 2410.15698), CoD (github JF-Hu/Continual_Diffuser),
+# Decision Diffuser (github anuragajay/decision-diffuser).
+learner:
+  horizon: 8                    # VQ-CD Table 3: sequence length T_e = 8
+  dim: 128                      # CoD default (59.7M-parameter U-Net); see deviations for Table 3's "hidden 256"
+  dim_mults: [1, 4, 8]          # CoD / Decision Diffuser default
+  kernel_size: 5                # CoD: conv kernel 5
+  n_diffusion_steps: 200        # VQ-CD Table 3: K = 200
+  ddim_stride: 20               # VQ-CD: DDIM stride 20 (10 denoising steps)
+  condition_dropout: 0.25       # VQ-CD Table 3 / Decision Diffuser: classifier-free guidance dropout
+  guidance_scale: 1.2           # VQ-CD Table 3: w = 1.2
+  returns_condition: true       # VQ-CD: conditioned on the normalized return
+  clip_denoised: true           # Decision Diffuser: x0 clipped to [-1, 1]
+  discount: 0.99                # VQ-CD paper: discounted returns-to-go, gamma 0.99 (CoD code: 1.0, undiscounted)
+  target_return: 0.95           # VQ-CD Table 3 and CoD code (the paper's Algorithm 2 says 0.8)
+  ema_decay: 0.995              # CoD: EMA 0.995 ...
+  ema_every: 10                 # ... every 10 steps ...
+  ema_start: 2000               # ... from step 2000
+  inv_hidden: 256               # CoD / Decision Diffuser: inverse dynamics 2*obs -> 256 -> 256 -> act
+  lr: 3.0e-4                    # VQ-CD Table 3: lr 3e-4, Adam (dense)
+  batch_size: 32                # VQ-CD Table 3: batch 32
+  grad_clip: null               # CoD: none
+presets:                        # how the diffuser scales on a CPU; steps, data and episodes come from the preset
+  smoke: {learner.dim: 8, learner.n_diffusion_steps: 20, learner.ddim_stride: 10, learner.ema_start: 10,
+          learner.inv_hidden: 32}
+  quick: {learner.dim: 16, learner.n_diffusion_steps: 100, learner.ddim_stride: 10, learner.ema_start: 500,
+          run.eval_every: 0}      # width-16 U-Net, 10 DDIM steps; evaluation at task ends only (CPU budget)

@@ -1,0 +1,30 @@
+# agem: Averaged GEM (Chaudhry et al. 2019) as Continual World runs it: an episodic memory per
+# task and gradient projection when g . g_ref < 0: g <- g - (g . g_ref / |g_ref|^2) g_ref.
+name: agem
+description: "A-GEM - gradient projection against an episodic memory of past tasks"
+include: _diffuser_learner.yaml
+method:
+  alignment: pad
+  learner: diffuser
+  strategy: agem
+alignment:
+  obs_width: null
+  normalize: true
+strategy:
+  capacity: null                # the per-task memories are all kept (their size is samples_per_task each)
+  samples_per_task: 1000        # corl-bench: episodic memory rows per task (CW keeps a per-task buffer)
+  reference_batch_size: 128     # corl-bench: rows in the reference gradient's batch (CW: episodic batch)
+  reset_optimizer: true         # CW: reset_optimizer_on_task_change=True
+overrides: {}
+variants:
+  bc:
+    description: A-GEM (MLP behavior-cloning learner)
+    parts: [_bc_learner.yaml]
+    set: {method.learner: bc}
+  vq:
+    description: A-GEM (QSA alignment, as vqcd)
+    parts: [_qsa_alignment.yaml]
+    set: {method.alignment: vq}
+search_space:
+  strategy.samples_per_task: {type: categorical, choices: [250, 1000, 4000]}
+  learner.lr: {type: float, low: 1.0e-4, high: 1.0e-3, log: true}

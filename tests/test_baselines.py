@@ -1,0 +1,101 @@
+"""Regularization, replay and A-GEM: the properties their papers rely on, and every named
+variant learning two tasks on tiny synthetic data (no env)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from corl_bench.config import resolve_config
+from corl_bench.data.dataset import OfflineDataset
+from corl_bench.methods.registry import create_method, method_names
+from corl_bench.methods.strategies.regularization import project_gradient
+from corl_bench.protocol.guard import TaskData
+from corl_bench.sequences import get_sequence
+
+TINY = ["run.steps_per_task=3", "learner.batch_size=8"]
+FISHER = ["strategy.fisher_batches=2", "strategy.fisher_batch_size=4"]
+
+
+def _synthetic(task, seed=0):
+    rng = np.random.default_rng(seed + task.index)
+    return OfflineDataset.from_episodes([
+        {"observations": rng.standard_normal((13, task.obs_dim)), "actions": rng.uniform(-1, 1, (12, task.act_dim)),
+         "rewards": rng.standard_normal(12), "terminations": [False] * 12, "truncations": [False] * 11 + [True]}
+        for _ in range(2)])
+
+
+def _learn(method, sequence, index):
+    task = sequence.tasks[index]
+    handle = TaskData([task], [_synthetic(task)], index)
+    method.learn_task(task, handle)
+    handle.revoke()
+
+
+@pytest.mark.parametrize("name", ["ewc-bc", "l2-bc", "mas-bc"])
+def test_penalty_is_zero_at_the_anchor_and_grows_away_from_it(name, cw3):
+    torch.set_num_threads(1)
+    method = create_method(resolve_config(name, cw3, "smoke", TINY + FISHER), cw3, seed=0)
+    learner = method.strategy.learner
+    assert method.strategy.penalty(learner) == 0.0  # no anchor before the first task ends
+    _learn(method, cw3, 0)
+    assert float(method.strategy.penalty(learner).detach()) == 0.0
+    previous = 0.0
+    for scale in (1e-3, 1e-2, 1e-1):
+        with torch.no_grad():
+            moved = [p.detach().clone() for p in learner.parameters()]
+            for p in learner.parameters():
+                p.add_(scale)
+        now = float(method.strategy.penalty(learner).detach())
+        with torch.no_grad():
+            for p, value in zip(learner.parameters(), moved):
+                p.copy_(value)
+        assert now > previous
+        previous = now
+
+
+def test_agem_projection_never_conflicts_with_the_reference():
+    rng = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        grads = [torch.randn(5, 3, generator=rng), torch.randn(4, generator=rng)]
+        reference = [torch.randn(5, 3, generator=rng), torch.randn(4, generator=rng)]
+        projected = project_gradient(grads, reference)
+        dot = sum((g * r).sum() for g, r in zip(projected, reference))
+        assert dot >= -1e-5
+        if sum((g * r).sum() for g, r in zip(grads, reference)) >= 0:
+            assert all(torch.equal(g, p) for g, p in zip(grads, projected))
+
+
+def test_replay_memory_stays_within_capacity_and_mixes_in_the_ratio(cw3):
+    torch.set_num_threads(1)
+    config = resolve_config("replay-bc", cw3, "smoke", [*TINY, "strategy.capacity=30",
+                                                        "strategy.samples_per_task=25", "strategy.replay_ratio=0.25"])
+    method = create_method(config, cw3, seed=0)
+    for index in range(2):
+        _learn(method, cw3, index)
+        assert len(method.strategy.memory) == min(30, 25 * (index + 1))
+    footprint = method.footprint()
+    assert footprint.retained_samples == 30 and footprint.retained_bytes > 0
+    task = cw3.tasks[2]
+    handle = TaskData([task], [_synthetic(task)], 2)
+    batch = method.strategy.batch(handle, np.random.default_rng(0), 16)
+    assert batch["task"].tolist().count(2) == 12  # 0.25 of 16 replayed, from tasks 0 and 1
+    assert set(batch["task"].tolist()[12:]) <= {0, 1}
+
+
+VARIANTS = [n for n in method_names() if n.endswith(("-bc", "-vq")) or n in ("ewc", "l2", "mas", "replay", "agem")]
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+def test_every_named_variant_learns_two_tasks(name):
+    torch.set_num_threads(1)
+    sequence = get_sequence("d4rl-m")  # different spaces: padding and QSA both do real work
+    extra = ["alignment.steps=3", "alignment.batch_size=8"] if name.endswith("-vq") else []
+    extra += FISHER if name.split("-")[0] in ("ewc", "l2", "mas") else []
+    method = create_method(resolve_config(name, sequence, "smoke", [*TINY, *extra]), sequence, seed=0)
+    for index in range(2):
+        _learn(method, sequence, index)
+    observations = np.zeros((2, sequence.tasks[1].obs_dim), dtype=np.float32)
+    actions = method.act(observations, 1)
+    assert actions.shape == (2, sequence.tasks[1].act_dim) and np.all(np.abs(actions) <= 1.0 + 1e-6)
