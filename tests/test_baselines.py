@@ -99,3 +99,27 @@ def test_every_named_variant_learns_two_tasks(name):
     observations = np.zeros((2, sequence.tasks[1].obs_dim), dtype=np.float32)
     actions = method.act(observations, 1)
     assert actions.shape == (2, sequence.tasks[1].act_dim) and np.all(np.abs(actions) <= 1.0 + 1e-6)
+
+
+def test_packnet_frees_and_freezes_the_documented_fractions(cw3):
+    torch.set_num_threads(1)
+    method = create_method(resolve_config("packnet-bc", cw3, "smoke", TINY + ["strategy.retrain_steps=2"]),
+                           cw3, seed=0)
+    strategy = method.strategy
+    total = sum(o.numel() for o in strategy.owner)
+    observations = np.random.default_rng(3).standard_normal((4, 39)).astype(np.float32)
+    frozen, actions = None, None
+    for index in range(3):
+        _learn(method, cw3, index)
+        owned = [sum(int((o == t).sum()) for o in strategy.owner) for t in range(3)]
+        if index == 0:  # 2 tasks left: prune 2/3 of the free weights, keep 1/3
+            assert abs(owned[0] / total - 1 / 3) < 0.01
+            frozen = [(w.detach().clone(), o == 0) for w, o in zip(strategy._weights(strategy.owned),
+                                                                   strategy.owner)]
+            actions = method.act(observations, 0)
+        if index == 1:  # 1 task left: half of the remaining free weights
+            assert abs(owned[1] / total - 1 / 3) < 0.01
+    assert sum(int((o == -1).sum()) for o in strategy.owner) == 0  # the last task keeps the rest
+    for (before, mine), after in zip(frozen, strategy._weights(strategy.owned)):
+        assert torch.equal(before[mine], after.detach()[mine])
+    np.testing.assert_array_equal(actions, method.act(observations, 0))

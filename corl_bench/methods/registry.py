@@ -20,10 +20,11 @@ def _strategies() -> dict:
     from corl_bench.methods.strategies.basic import STRATEGIES
     from corl_bench.methods.strategies.masks import SelectiveWeights
     from corl_bench.methods.strategies.modulation_pool import ModulationPool
+    from corl_bench.methods.strategies.packnet import PackNet
     from corl_bench.methods.strategies.regularization import REGULARIZATION_STRATEGIES
 
     return {**STRATEGIES, "masks": SelectiveWeights, "modulation_pool": ModulationPool,
-            **REGULARIZATION_STRATEGIES}
+            "packnet": PackNet, **REGULARIZATION_STRATEGIES}
 
 
 def learner_class(name: str):
