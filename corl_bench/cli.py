@@ -32,6 +32,8 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--task-agnostic", action="store_true", help="withhold the task id at evaluation")
     run.add_argument("--tuned", action="store_true", help="use the card's tuned values")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run.add_argument("--resume", action="store_true",
+                     help="keep finished jobs, continue interrupted ones from their last finished task")
 
     report = commands.add_parser("report", help="tables and plots for an experiment")
     report.add_argument("experiment", type=Path)
@@ -88,9 +90,11 @@ def _progress(args) -> bool:
 def _cmd_run(args) -> int:
     from corl_bench.experiment import execute, parse_list, parse_seeds, plan_experiment
 
+    if args.resume and args.out is None:
+        raise UsageError("--resume needs the --out directory of the run to continue")
     plan = plan_experiment(parse_list(args.methods, "methods"), args.seq, parse_seeds(args.seeds), args.preset,
                            args.assignments, args.out, args.device, args.task_agnostic, args.tuned)
-    outcomes = execute(plan, progress=_progress(args))
+    outcomes = execute(plan, progress=_progress(args), resume=args.resume)
     for outcome in outcomes:
         detail = f"({outcome.reason})" if outcome.reason else f"{outcome.timings.get('wall_time_s', 0):.1f}s"
         print(f"{outcome.method:>12} seed{outcome.seed}: {outcome.status} {detail}")

@@ -86,7 +86,9 @@ def plan_experiment(
     return ExperimentPlan(sequence, methods, seeds, configs, out, device, task_agnostic)
 
 
-def execute(plan: ExperimentPlan, progress: bool = True) -> list[RunOutcome]:
+def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False) -> list[RunOutcome]:
+    """Run every job; with ``resume``, finished jobs are kept and interrupted ones continue
+    from their last finished task."""
     first = next(iter(plan.configs.values()))["run"]
     sources = next(iter(plan.configs.values()))["data"]["sources"]
     dataset_ids = ensure_sequence_data(plan.sequence, first["quality"], first, progress, sources=sources)
@@ -105,9 +107,12 @@ def execute(plan: ExperimentPlan, progress: bool = True) -> list[RunOutcome]:
             # task-agnostic runs sit beside the task-aware ones, so a report shows both
             label = f"{name}-task-agnostic" if plan.task_agnostic else name
             path = run_dir(plan.out, plan.sequence.name, label, seed)
+            if resume and _finished(path):
+                outcomes.append(RunOutcome(name, seed, path, "finished", reason="kept (already finished)"))
+                continue
             try:
                 outcome = run_method(name, plan.sequence, seed, _copy(plan.configs[name]), datasets, dataset_ids,
-                                     path, plan.device, plan.task_agnostic, progress)
+                                     path, plan.device, plan.task_agnostic, progress, resume=resume)
             except UsageError:
                 raise
             except Exception as err:  # one failing job never loses another job's results
@@ -117,6 +122,13 @@ def execute(plan: ExperimentPlan, progress: bool = True) -> list[RunOutcome]:
                 outcome = RunOutcome(name, seed, path, "failed", reason=reason)
             outcomes.append(outcome)
     return outcomes
+
+
+def _finished(path: Path) -> bool:
+    import json
+
+    status = path / "status.json"
+    return status.exists() and json.loads(status.read_text()).get("status") == "finished"
 
 
 def _copy(config: dict) -> dict:

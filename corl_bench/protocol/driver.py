@@ -97,10 +97,11 @@ def peak_rss_mb() -> float:
 
 
 class RunLog:
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, append: bool = False):
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("")
+        if not append:
+            path.write_text("")
 
     def __call__(self, message: str) -> None:
         with open(self.path, "a", encoding="utf-8") as handle:
@@ -118,9 +119,13 @@ def run_method(
     device: str = "cpu",
     task_agnostic: bool = False,
     progress: bool = True,
+    resume: bool = False,
 ) -> RunOutcome:
     out_dir.mkdir(parents=True, exist_ok=True)
-    log = RunLog(out_dir / "log.txt")
+    checkpoint = _read_checkpoint(out_dir) if resume else None
+    if checkpoint is None and (out_dir / "log.txt").exists():
+        (out_dir / "log.txt").unlink()
+    log = RunLog(out_dir / "log.txt", append=checkpoint is not None)
     configure_torch(device)
     seed_everything(seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
@@ -156,10 +161,22 @@ def run_method(
         log(f"eval phase={phase} step={step_in_task} scores=" + " ".join(f"{r.score:.3f}" for r in scores))
         return np.array([r.score for r in scores])
 
-    bar = tqdm(total=count * int(run["steps_per_task"]), desc=f"{method_name} seed{seed}", unit="step",
-               disable=not progress, leave=False)
+    first = 0
+    if checkpoint is not None:  # continue after the last finished task, as if never stopped
+        method.load_state_dict(checkpoint["method"])
+        progress_state = checkpoint["progress"]
+        last, best = progress_state["last"], progress_state["best"]
+        curves, wall_per_task = progress_state["curves"], progress_state["wall_per_task"]
+        train_seconds, global_step = progress_state["train_seconds"], progress_state["global_step"]
+        _set_rng_state(checkpoint["rng"])
+        first = checkpoint["task_index"] + 1
+        log(f"resumed after task {checkpoint['task_index']}")
+    bar = tqdm(total=count * int(run["steps_per_task"]), initial=first * int(run["steps_per_task"]),
+               desc=f"{method_name} seed{seed}", unit="step", disable=not progress, leave=False)
     try:
         for i, task in enumerate(sequence.tasks):
+            if i < first:
+                continue
             started = time.perf_counter()
             handle = _open_handle(method, sequence, i, datasets)
             allowed = set(dataset_ids.values()) if method.needs_all_data else {dataset_ids[task.name]}
@@ -185,8 +202,10 @@ def run_method(
             scores = evaluate(i, steps)
             last[i] = scores
             best[i] = np.fmax(best_row, scores)
-            _checkpoint(out_dir, method, i)
             wall_per_task.append(round(time.perf_counter() - started, 3))
+            _checkpoint(out_dir, method, i, {"last": last, "best": best, "curves": curves,
+                                             "wall_per_task": wall_per_task, "train_seconds": train_seconds,
+                                             "global_step": global_step})
             log(f"task {i} {task.name}: done in {wall_per_task[-1]:.1f}s")
     finally:
         bar.close()
@@ -218,11 +237,34 @@ def _open_handle(method: Method, sequence: SequenceSpec, phase: int, datasets) -
     return TaskData([task], [datasets[task.name]], phase)
 
 
-def _checkpoint(out_dir: Path, method: Method, task_index: int) -> None:
-    """The state after the last finished task (the one a resume starts from)."""
+def _checkpoint(out_dir: Path, method: Method, task_index: int, progress_state: dict) -> None:
+    """Everything a resume needs after the last finished task: the method, the results so
+    far and every random generator, written atomically (a kill leaves the previous one)."""
     buffer = io.BytesIO()
-    torch.save({"task_index": task_index, "method": method.state_dict()}, buffer)
+    torch.save({"task_index": task_index, "method": method.state_dict(), "progress": progress_state,
+                "rng": _rng_state()}, buffer)
     atomic_write_bytes(out_dir / "checkpoints" / "last.pt", buffer.getvalue())
+
+
+def _read_checkpoint(out_dir: Path) -> dict | None:
+    path = out_dir / "checkpoints" / "last.pt"
+    if not path.exists():
+        return None
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def _rng_state() -> dict:
+    import random
+
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_rng_state(state: dict) -> None:
+    import random
+
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
 
 
 def load_datasets(sequence: SequenceSpec, dataset_ids: dict[str, str]) -> dict[str, OfflineDataset]:

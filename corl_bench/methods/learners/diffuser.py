@@ -521,6 +521,13 @@ class DiffuserLearner(nn.Module):
         torch._foreach_copy_(ema + ema_buffers, online + online_buffers)
 
     @torch.no_grad()
+    def get_extra_state(self) -> dict:
+        """The EMA schedule's counter travels with the state dict (a resumed run continues it)."""
+        return {"num_updates": self.num_updates}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.num_updates = int(state["num_updates"])
+
     def after_step(self) -> None:
         """Call after every optimizer step: EMA = online before ``ema_start`` updates, then
         EMA <- decay EMA + (1 - decay) online every ``ema_every`` updates (buffers copied)."""

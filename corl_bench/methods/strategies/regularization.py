@@ -115,11 +115,12 @@ class _EpisodicMemory(Strategy):
         return len(self.memory), self.memory.nbytes
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "memory": self.memory.state_dict()}
+        return {**super().state_dict(), "memory": self.memory.state_dict(), "rng": self._rng.bit_generator.state}
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         self.memory.load_state_dict(state["memory"])
+        self._rng.bit_generator.state = state["rng"]
 
 
 class Replay(_EpisodicMemory):

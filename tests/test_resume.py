@@ -1,0 +1,42 @@
+"""A run killed with SIGKILL mid-way and resumed equals an uninterrupted run, byte for byte."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+ARGS = ["--seq", "cw3", "--preset", "smoke", "--seeds", "0", "--no-progress", "--device", "cpu",
+        "--set", "run.steps_per_task=150", "--set", "run.eval_every=50"]
+
+
+def _run(out, methods, *extra, wait=True):
+    command = [sys.executable, "-m", "corl_bench.cli", "run", "--methods", methods, "--out", str(out), *ARGS, *extra]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=os.environ.copy())
+    if wait:
+        process.communicate(timeout=300)
+        assert process.returncode == 0
+    return process
+
+
+@pytest.mark.parametrize("method", ["finetune", "replay-bc"])
+def test_resume_after_sigkill_matches_an_uninterrupted_run(tmp_path, cw3_smoke_data, method):
+    _run(tmp_path / "whole", method)
+    killed = _run(tmp_path / "killed", method, wait=False)
+    checkpoint = tmp_path / "killed" / "cw3" / method / "seed0" / "checkpoints" / "last.pt"
+    deadline = time.time() + 240
+    while not checkpoint.exists() and time.time() < deadline and killed.poll() is None:
+        time.sleep(0.02)
+    killed.send_signal(signal.SIGKILL)  # after the first task's checkpoint, before the end
+    killed.wait(timeout=30)
+    run = tmp_path / "killed" / "cw3" / method / "seed0"
+    assert not (run / "matrix.csv").exists(), "the run finished before it could be killed"
+    _run(tmp_path / "killed", method, "--resume")
+    whole = tmp_path / "whole" / "cw3" / method / "seed0"
+    assert (run / "matrix.csv").read_bytes() == (whole / "matrix.csv").read_bytes()
+    assert (run / "curves.csv").read_bytes() == (whole / "curves.csv").read_bytes()
+    assert "resumed after task" in (run / "log.txt").read_text()
