@@ -51,6 +51,20 @@ def _build_parser() -> argparse.ArgumentParser:
     pretrain.add_argument("--limit", type=int, default=None, help="use only the first N pre-training tasks")
     pretrain.add_argument("--no-progress", action="store_true")
 
+    tune = commands.add_parser("tune", help="Optuna tuning of a method's search space")
+    tune.add_argument("--method", default=None)
+    tune.add_argument("--all-baselines", action="store_true", help="every continual method with a search space")
+    tune.add_argument("--seq", required=True)
+    tune.add_argument("--trials", type=int, required=True)
+    tune.add_argument("--preset", default="smoke")
+    tune.add_argument("--seed", type=int, default=0)
+    tune.add_argument("--tuning-seeds", type=int, default=1, help="run seeds per trial (disjoint from evaluation)")
+    tune.add_argument("--forgetting-penalty", type=float, default=0.0)
+    tune.add_argument("--storage", default=None, help="Optuna RDB URL (default: a journal under results/tuning/)")
+    tune.add_argument("--study", default=None)
+    tune.add_argument("--export", action="store_true", help="write the best values into the card")
+    tune.add_argument("--no-progress", action="store_true")
+
     show = commands.add_parser("show", help="show a method's card")
     show.add_argument("what", help="method")
     show.add_argument("name")
@@ -227,7 +241,24 @@ def _cmd_pretrain(args) -> int:
     return 0
 
 
-COMMANDS = {"run": _cmd_run, "pretrain": _cmd_pretrain, "report": _cmd_report, "list": _cmd_list, "show": _cmd_show, "data": _cmd_data}
+def _cmd_tune(args) -> int:
+    from corl_bench.tuning import export_tuned, tunable_methods, tune
+
+    if args.all_baselines == bool(args.method):
+        raise UsageError("tune needs exactly one of --method NAME or --all-baselines")
+    methods = tunable_methods() if args.all_baselines else [args.method]
+    for method in methods:
+        study, where = tune(method, args.seq, args.trials, args.preset, args.seed, args.storage,
+                            args.study if len(methods) == 1 else None, args.tuning_seeds,
+                            args.forgetting_penalty, progress=_progress(args))
+        best = study.best_trial
+        print(f"{method}: best trial {best.number} objective {best.value:.4f} params {best.params} ({where})")
+        if args.export:
+            print(f"exported to {export_tuned(study, where, method, args.seq)}")
+    return 0
+
+
+COMMANDS = {"run": _cmd_run, "pretrain": _cmd_pretrain, "tune": _cmd_tune, "report": _cmd_report, "list": _cmd_list, "show": _cmd_show, "data": _cmd_data}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -188,10 +188,15 @@ def resolve_config(
     # the card's own preset section: how this method scales (e.g. a tiny U-Net for smoke)
     card_preset = (card.get("presets") or {}).get(preset, {})
     _apply(config, card_preset, f"{name}.yaml presets.{preset}")
-    tuned_values = {}
+    tuned_values, tuned_entry = {}, {}
     if tuned:
-        tuned_values = ((card.get("tuned") or {}).get(sequence.name) or {}).get("values", {})
-        _apply(config, tuned_values, f"{name}.yaml tuned.{sequence.name}")
+        tuned_entry = (card.get("tuned") or {}).get(f"{name}@{sequence.name}")
+        if not tuned_entry:
+            raise UsageError(f"--tuned: {card_path(name, cards_dir).name} has no tuned values for "
+                             f"{name} on {sequence.name}; run `corl-bench tune --method {name} --seq "
+                             f"{sequence.name} --export` first")
+        tuned_values = tuned_entry.get("values", {})
+        _apply(config, tuned_values, f"{card_path(name, cards_dir).name} tuned.{name}@{sequence.name}")
     user = parse_assignments(assignments or [])
     _apply(config, user, "--set")
     config["provenance"] = {
@@ -199,7 +204,8 @@ def resolve_config(
         "sequence_overrides": overrides,
         "preset": preset,
         "card_preset": card_preset,
-        "tuned": tuned_values,
+        "tuned": {"values": tuned_values, **({k: v for k, v in tuned_entry.items() if k != "values"}
+                                              if tuned else {})},
         "set": user,
     }
     return config

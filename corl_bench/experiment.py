@@ -86,7 +86,7 @@ def plan_experiment(
     return ExperimentPlan(sequence, methods, seeds, configs, out, device, task_agnostic)
 
 
-def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False) -> list[RunOutcome]:
+def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False, on_task_end=None) -> list[RunOutcome]:
     """Run every job; with ``resume``, finished jobs are kept and interrupted ones continue
     from their last finished task."""
     first = next(iter(plan.configs.values()))["run"]
@@ -112,7 +112,8 @@ def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False) -
                 continue
             try:
                 outcome = run_method(name, plan.sequence, seed, _copy(plan.configs[name]), datasets, dataset_ids,
-                                     path, plan.device, plan.task_agnostic, progress, resume=resume)
+                                     path, plan.device, plan.task_agnostic, progress, resume=resume,
+                                     on_task_end=on_task_end)
             except UsageError:
                 raise
             except Exception as err:  # one failing job never loses another job's results

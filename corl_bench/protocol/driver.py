@@ -120,6 +120,7 @@ def run_method(
     task_agnostic: bool = False,
     progress: bool = True,
     resume: bool = False,
+    on_task_end=None,
 ) -> RunOutcome:
     out_dir.mkdir(parents=True, exist_ok=True)
     checkpoint = _read_checkpoint(out_dir) if resume else None
@@ -206,6 +207,8 @@ def run_method(
             _checkpoint(out_dir, method, i, {"last": last, "best": best, "curves": curves,
                                              "wall_per_task": wall_per_task, "train_seconds": train_seconds,
                                              "global_step": global_step})
+            if on_task_end is not None:  # e.g. a tuning trial's pruner
+                on_task_end(i, last)
             log(f"task {i} {task.name}: done in {wall_per_task[-1]:.1f}s")
     finally:
         bar.close()
