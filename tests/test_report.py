@@ -229,3 +229,12 @@ def test_empty_experiment_raises(tmp_path):
         write_report(tmp_path)
     with pytest.raises(UsageError):
         write_report(tmp_path / "missing")
+
+
+def test_task_boundaries_are_where_each_task_ends():
+    import pandas as pd
+
+    from corl_bench.report.plots import task_boundaries
+
+    rows = [{"seed": 0, "phase": p, "global_step": p * 2000 + s} for p in range(3) for s in (1000, 2000)]
+    assert task_boundaries(pd.DataFrame(rows)) == [2000.0, 4000.0]

@@ -125,15 +125,16 @@ def _numeric_curves(records: list[RunRecord]) -> pd.DataFrame:
 
 
 def task_boundaries(curves: pd.DataFrame) -> list[float]:
-    """Global steps where the phase changes: first step of every phase but the first.
+    """Global steps where a task ends and the next begins: the last evaluation of every
+    phase but the final one (each phase ends with an evaluation after the task).
 
     Taken per seed and then the earliest over seeds (seeds normally agree).
     """
     if len(curves) == 0:
         return []
-    firsts = curves.groupby(["seed", "phase"])["global_step"].min().groupby("phase").min()
-    phases = sorted(firsts.index)
-    return [float(firsts[p]) for p in phases[1:]]
+    ends = curves.groupby(["seed", "phase"])["global_step"].max().groupby("phase").min()
+    phases = sorted(ends.index)
+    return [float(ends[p]) for p in phases[:-1]]
 
 
 def plot_curves(records: list[RunRecord], path: Path) -> Path:
