@@ -134,7 +134,8 @@ class ComposedMethod(Method):
     @torch.no_grad()
     def act(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
         learner = self.strategy.learner_for(task_id)
-        learner.eval()
+        if learner.training:  # once per evaluation, not per step (eval() walks every module)
+            learner.eval()
         if getattr(self, "_history", None) is not None:
             return self._act_on_history(learner, observations, task_id)
         aligned = torch.as_tensor(self.alignment.observations(observations, task_id), device=self.device)
