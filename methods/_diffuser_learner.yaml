@@ -12,7 +12,7 @@ learner:
   condition_dropout: 0.25       # VQ-CD Table 3 / Decision Diffuser: classifier-free guidance dropout
   guidance_scale: 1.2           # VQ-CD Table 3: w = 1.2
   returns_condition: true       # VQ-CD: conditioned on the normalized return
-  clip_denoised: true           # Decision Diffuser: x0 clipped to [-1, 1]
+  clip_denoised: false          # corl-bench: states are Gaussian-normalized per task (CoD), so they exceed [-1, 1]; DD clips x0 only with its [-1, 1] LimitsNormalizer
   discount: 0.99                # VQ-CD paper: discounted returns-to-go, gamma 0.99 (CoD code: 1.0, undiscounted)
   target_return: 0.95           # VQ-CD Table 3 and CoD code (the paper's Algorithm 2 says 0.8)
   ema_decay: 0.995              # CoD: EMA 0.995 ...

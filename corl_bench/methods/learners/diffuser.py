@@ -520,7 +520,6 @@ class DiffuserLearner(nn.Module):
         ema, online, ema_buffers, online_buffers = self._ema_pairs()
         torch._foreach_copy_(ema + ema_buffers, online + online_buffers)
 
-    @torch.no_grad()
     def get_extra_state(self) -> dict:
         """The EMA schedule's counter travels with the state dict (a resumed run continues it)."""
         return {"num_updates": self.num_updates}
@@ -528,6 +527,7 @@ class DiffuserLearner(nn.Module):
     def set_extra_state(self, state: dict) -> None:
         self.num_updates = int(state["num_updates"])
 
+    @torch.no_grad()
     def after_step(self) -> None:
         """Call after every optimizer step: EMA = online before ``ema_start`` updates, then
         EMA <- decay EMA + (1 - decay) online every ``ema_every`` updates (buffers copied)."""
