@@ -42,10 +42,8 @@ def _batch(horizon: int) -> dict[str, torch.Tensor]:
     }
 
 
-@pytest.mark.parametrize("size", ["quick", "paper"])
-def test_train_update(benchmark, size):
-    learner = _learner(size)
-    batch = _batch(CONFIGS[size]["horizon"])
+def _update_step(learner: DiffuserLearner, batch: dict[str, torch.Tensor], after=None):
+    """One training update as the harness runs it: loss, backward, Adam, EMA, then ``after``."""
     optimizer = torch.optim.Adam([p for p in learner.parameters() if p.requires_grad], lr=2e-4)
 
     def update():
@@ -54,7 +52,16 @@ def test_train_update(benchmark, size):
         loss.backward()
         optimizer.step()
         learner.after_step()
+        if after is not None:
+            after()
 
+    return update
+
+
+@pytest.mark.parametrize("size", ["quick", "paper"])
+def test_train_update(benchmark, size):
+    learner = _learner(size)
+    update = _update_step(learner, _batch(CONFIGS[size]["horizon"]))
     update()  # allocations and Adam state outside the timing
     benchmark.pedantic(update, rounds=3 if size == "paper" else 5, iterations=1)
     benchmark.extra_info["unet_parameters"] = sum(p.numel() for p in learner.unet.parameters())
@@ -81,24 +88,17 @@ def test_masked_update_overhead(benchmark, masked):
     from corl_bench.methods.strategies.masks import TaskMasks
 
     learner = _learner("quick")
-    batch = _batch(CONFIGS["quick"]["horizon"])
-    masks = None
+    after = None
     if masked:
         masks = TaskMasks([learner.unet, learner.ema_unet], num_tasks=3, seed=0)
         masks.assign(0)
         masks.activate(0)
         frozen = masks.snapshot()
-    optimizer = torch.optim.Adam([p for p in learner.parameters() if p.requires_grad], lr=2e-4)
 
-    def update():
-        loss = learner.loss(batch)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        learner.after_step()
-        if masks is not None:
+        def after():
             masks.restore_outside(0, frozen)
 
+    update = _update_step(learner, _batch(CONFIGS["quick"]["horizon"]), after)
     update()
     benchmark.pedantic(update, rounds=5, iterations=1)
     benchmark.extra_info["masked"] = masked
