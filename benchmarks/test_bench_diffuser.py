@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from corl_bench.methods.learners.diffuser import DiffuserLearner
+from corl_bench.methods.optim import adam
 
 torch.set_num_threads(1)
 
@@ -44,7 +45,7 @@ def _batch(horizon: int) -> dict[str, torch.Tensor]:
 
 def _update_step(learner: DiffuserLearner, batch: dict[str, torch.Tensor], after=None):
     """One training update as the harness runs it: loss, backward, Adam, EMA, then ``after``."""
-    optimizer = torch.optim.Adam([p for p in learner.parameters() if p.requires_grad], lr=2e-4)
+    optimizer = adam([p for p in learner.parameters() if p.requires_grad], lr=2e-4)
 
     def update():
         loss = learner.loss(batch)
@@ -102,3 +103,21 @@ def test_masked_update_overhead(benchmark, masked):
     update()
     benchmark.pedantic(update, rounds=5, iterations=1)
     benchmark.extra_info["masked"] = masked
+
+
+@pytest.mark.parametrize("implementation", ["default", "fused"])
+@pytest.mark.parametrize("size", ["quick", "paper"])
+def test_adam_step(benchmark, size, implementation):
+    """One Adam step over the U-Net's parameters: the per-parameter loop against the fused
+    kernel that ``corl_bench.methods.optim.adam`` picks (the ratio is the saving per update)."""
+    learner = _learner(size)
+    params = [p for p in learner.parameters() if p.requires_grad]
+    for p in params:
+        p.grad = torch.randn_like(p)
+    if implementation == "fused":
+        optimizer = adam(params, lr=2e-4)
+        assert optimizer.defaults.get("fused")
+    else:
+        optimizer = torch.optim.Adam(params, lr=2e-4)
+    benchmark.extra_info["parameters"] = sum(p.numel() for p in params)
+    benchmark(optimizer.step)

@@ -11,6 +11,7 @@ import torch
 
 from corl_bench.methods.align import ALIGNMENTS
 from corl_bench.methods.base import Footprint, Method
+from corl_bench.methods.optim import adam
 from corl_bench.methods.registry import learner_class, strategy_class
 from corl_bench.protocol.guard import TaskData
 from corl_bench.sequences import SequenceSpec, TaskSpec
@@ -48,7 +49,7 @@ class ComposedMethod(Method):
         return learner.to(self.device)
 
     def reset_optimizer(self, learner: torch.nn.Module) -> None:
-        self.optimizer = torch.optim.Adam(learner.parameters(), lr=float(self.learner_config.get("lr", 1e-3)))
+        self.optimizer = adam(learner.parameters(), lr=float(self.learner_config.get("lr", 1e-3)))
 
     def aligned_batch(self, data: TaskData, rng: np.random.Generator, batch_size: int, position: int):
         """A training batch in the aligned space: transitions, or state windows for

@@ -46,6 +46,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from corl_bench.errors import UsageError
+from corl_bench.methods.optim import adam
 
 DEFAULT_CONFIG: dict[str, Any] = {
     "num_codes": 512,  # codebook entries per task (states and actions each)
@@ -478,7 +479,7 @@ class QSA(nn.Module):
 
         module = self.tasks[task_index]
         module.train()
-        optimizer = torch.optim.Adam(module.parameters(), lr=lr_start)
+        optimizer = adam(module.parameters(), lr=lr_start)
         loss_first = None
         for step in range(steps):
             if first is not None:

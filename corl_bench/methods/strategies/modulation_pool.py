@@ -40,6 +40,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from corl_bench.errors import UsageError
+from corl_bench.methods.optim import adam
 from corl_bench.methods.strategies.basic import Strategy
 
 DEFAULTS: dict = {
@@ -183,7 +184,7 @@ class ModulationPool(Strategy):
     def _make_optimizer(self) -> torch.optim.Optimizer:
         config = self.learner.config
         groups = self.learner.optimizer_groups(float(config["weight_decay"]))
-        return torch.optim.AdamW(groups, lr=float(config["lr"]))
+        return adam(groups, lr=float(config["lr"]), decoupled=True)
 
     # the task's phase ---------------------------------------------------------------
     def on_task_start(self, task, data) -> None:
