@@ -88,6 +88,16 @@ def _build_parser() -> argparse.ArgumentParser:
     export = data_commands.add_parser("export-behavior", help="ship a run's snapshots to datasets/behavior/")
     export.add_argument("env")
     export.add_argument("--work-dir", type=Path, default=None)
+    measure = data_commands.add_parser(
+        "measure-references", help="v5 reference returns: random actions, and the shipped expert")
+    measure.add_argument("env", help="Hopper-v5 | Walker2d-v5 | HalfCheetah-v5")
+    measure.add_argument("--episodes", type=int, default=100, help="random-action episodes")
+    replay = data_commands.add_parser(
+        "replay-check", help="compare rebuilt replay levels with the SAC run's real buffer")
+    replay.add_argument("env", help="Hopper-v5 | Walker2d-v5 | HalfCheetah-v5")
+    replay.add_argument("--work-dir", type=Path, default=None, help="default: $CORL_BENCH_DATA/behavior/ENV")
+    replay.add_argument("--transitions", type=int, default=100_000, help="size of each rebuilt level")
+    replay.add_argument("--out", type=Path, default=Path("datasets/figures"))
     data_commands.add_parser("list", help="datasets in the local store")
     info = data_commands.add_parser("info", help="metadata of one dataset")
     info.add_argument("dataset")
@@ -185,6 +195,26 @@ def _cmd_data(args) -> int:
                   f"return {meta['return_mean']:.1f}")
     elif args.data_command in ("train-behavior", "export-behavior"):
         return _behavior(args)
+    elif args.data_command == "measure-references":
+        from corl_bench.data.references import measure_env
+
+        if args.episodes <= 0:
+            raise UsageError(f"--episodes must be positive, got {args.episodes}")
+        print(measure_env(args.env, args.episodes))
+    elif args.data_command == "replay-check":
+        from corl_bench.data.replay_check import check_env
+        from corl_bench.paths import cache_root
+
+        if args.transitions <= 0:
+            raise UsageError(f"--transitions must be positive, got {args.transitions}")
+        work_dir = args.work_dir or cache_root() / "behavior" / args.env
+        summary = check_env(args.env, work_dir, args.transitions, args.out, progress=_progress(args))
+        for level, row in summary["levels"].items():
+            real, ours = row["d4rl_definition"], row["rebuilt"]
+            print(f"{args.env} {level}: buffer {real['mean']:.0f} +- {real['std']:.0f} "
+                  f"({real['episodes']} ep), rebuilt {ours['mean']:.0f} +- {ours['std']:.0f} "
+                  f"({ours['episodes']} ep), W1 {row['wasserstein_1']:.0f}")
+        print(f"wrote {args.out / (args.env + '-replay.png')} and .json")
     elif args.data_command == "list":
         for meta in store.list_local():
             print(f"{meta['dataset_id']:<60} {meta['transitions']:>9} transitions  {meta.get('quality', '')}")
@@ -201,7 +231,9 @@ def _cmd_data(args) -> int:
             print(f"{dataset}: " + ("ok" if not problems else "FAILED: " + "; ".join(problems)))
         return 1 if failed else 0
     else:
-        raise unknown_choice("data action", str(args.data_command), ["build", "list", "info", "verify"])
+        raise unknown_choice("data action", str(args.data_command),
+                             ["build", "list", "info", "verify", "replay-check",
+                              "measure-references"])
     return 0
 
 

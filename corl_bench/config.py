@@ -176,7 +176,7 @@ def resolve_config(
     preset_spec = get_preset(preset)
     config = {section: copy.deepcopy(card.get(section) or {}) for section in CONFIG_SECTIONS}
     config["method"]["name"] = name
-    config["run"] = {**copy.deepcopy(preset_spec["run"]), "quality": None, **config["run"]}
+    config["run"] = {**copy.deepcopy(preset_spec["run"]), "quality": None, "reference_scores": None, **config["run"]}
     # where each task's data comes from: null = the dataset corl-bench builds
     config["data"] = {"sources": {task.name: task.source for task in sequence.tasks}}
     overrides = (card.get("overrides") or {}).get(sequence.name, {})
@@ -199,6 +199,10 @@ def resolve_config(
         _apply(config, tuned_values, f"{card_path(name, cards_dir).name} tuned.{name}@{sequence.name}")
     user = parse_assignments(assignments or [])
     _apply(config, user, "--set")
+    if any(task.score == "d4rl_normalized" for task in sequence.tasks):
+        from corl_bench.data.references import load_reference_scores, resolve_pair
+
+        config["run"]["reference_scores"] = resolve_pair(load_reference_scores(), config["run"]["reference_scores"])
     config["provenance"] = {
         "card": str(card_path(name, cards_dir).name),
         "sequence_overrides": overrides,

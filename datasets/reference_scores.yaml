@@ -1,9 +1,22 @@
-# Reference returns for normalized scores: score = (R - random) / (expert - random).
-# D4RL (Fu et al. 2020, d4rl/infos.py REF_MIN_SCORE / REF_MAX_SCORE) for the v2 envs.
-# Gymnasium's v5 envs differ from D4RL's v2 envs (Walker2d and Ant most), so these
-# numbers are a convention, not an exact calibration; the datasets issue re-measures them.
-Hopper-v5: {random: -20.272305, expert: 3234.3, source: "D4RL hopper REF_MIN/REF_MAX (v2 env)"}
-Walker2d-v5: {random: 1.629008, expert: 4592.3, source: "D4RL walker2d REF_MIN/REF_MAX (v2 env)"}
-HalfCheetah-v5: {random: -280.178953, expert: 12135.0, source: "D4RL halfcheetah REF_MIN/REF_MAX (v2 env)"}
-Ant-v5: {random: -325.6, expert: 3879.7, source: "D4RL ant REF_MIN/REF_MAX (v2 env)"}
+# Reference returns for D4RL-normalized scores: score = (R - random) / (expert - random).
+# Two pairs per env (corl_bench/data/references.py):
+#   d4rl: D4RL's constants (Fu et al. 2020, d4rl/infos.py REF_MIN_SCORE / REF_MAX_SCORE),
+#         measured on the v2 envs (mujoco-py). Comparable with published numbers.
+#   v5:   measured here on gymnasium's v5 envs (MuJoCo 3.3.0): `random` = uniform random
+#         actions (D4RL's REF_MIN protocol) over seeded evaluation-range episodes
+#         (`corl-bench data measure-references ENV`); `expert` = the shipped expert
+#         snapshot's deterministic return over 10 seeded episodes (levels.json).
+# `default` is what runs use; `--set run.reference_scores=v5` picks the other, and every
+# run's config.yaml and report say which pair was used. The v5 envs differ from v2
+# (Walker2d and Ant most), so d4rl-normalized scores of v5 envs are a convention.
+default: d4rl
+Hopper-v5:
+  d4rl: {random: -20.272305, expert: 3234.3, source: "D4RL hopper REF_MIN/REF_MAX (v2 env)"}
+  v5: {random: 16.176, expert: 3418.385, random_std: 12.389, random_episodes: 100, random_seeds: "100000000..100000099", expert_std: 13.582, expert_snapshot: "step_280000.pt (step 280000)", expert_episodes: 10, expert_seeds: "10000..10009", source: "corl-bench measured (v5 env)"}
+Walker2d-v5:
+  d4rl: {random: 1.629008, expert: 4592.3, source: "D4RL walker2d REF_MIN/REF_MAX (v2 env)"}
+HalfCheetah-v5:
+  d4rl: {random: -280.178953, expert: 12135.0, source: "D4RL halfcheetah REF_MIN/REF_MAX (v2 env)"}
+Ant-v5:
+  d4rl: {random: -325.6, expert: 3879.7, source: "D4RL ant REF_MIN/REF_MAX (v2 env)"}
 # Continual World tasks are scored by success rate in [0, 1]: no reference needed.

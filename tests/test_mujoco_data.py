@@ -14,6 +14,7 @@ from corl_bench.data.mujoco_builder import (
     MUJOCO_QUALITIES,
     build_mujoco_dataset,
     export_behavior,
+    mujoco_dataset_id,
     plan_segments,
     read_levels,
 )
@@ -58,14 +59,15 @@ def test_export_picks_expert_and_a_third_of_it_as_medium(behavior_root):
 
 def test_replay_plans_follow_the_training_steps(behavior_root):
     levels, _ = read_levels("Hopper-v5", behavior_root)
-    # medium at 20k: warm-up [0, 10k) random, [10k, 20k) by the 10k snapshot: half each
+    # medium at 20k: warm-up [0, 10k) random; [10k, 20k) half by its start, half by its end snapshot
     medium_replay = plan_segments(levels, "medium-replay", 1000)
-    assert [(s.policy, s.transitions) for s in medium_replay] == [(None, 500), ("step_10000.pt", 500)]
-    # full replay to 50k: random 10k, then 10k each for the 10k, 20k, 30k and 40k snapshots
+    assert [(s.policy, s.transitions) for s in medium_replay] == [
+        (None, 500), ("step_10000.pt", 250), ("step_20000.pt", 250)]
+    # full replay to 50k: random 10k, then each 10k stretch split between its two snapshots
     full = plan_segments(levels, "full-replay", 1000)
-    assert [s.policy for s in full] == [None, "step_10000.pt", "step_20000.pt", "step_30000.pt",
-                                        "step_40000.pt"]
-    assert [s.transitions for s in full] == [200] * 5
+    assert [(s.policy, s.transitions) for s in full] == [
+        (None, 200), ("step_10000.pt", 100), ("step_20000.pt", 200), ("step_30000.pt", 200),
+        ("step_40000.pt", 200), ("step_50000.pt", 100)]
     medium_expert = plan_segments(levels, "medium-expert", 1001)
     assert [(s.policy, s.transitions) for s in medium_expert] == [("step_20000.pt", 500), ("step_40000.pt", 501)]
     with pytest.raises(UsageError):
@@ -94,6 +96,25 @@ def test_a_build_is_a_pure_function_of_its_seed(behavior_root):
     first = store.load(build_mujoco_dataset(hopper, "medium", 200, num_envs=2, root=behavior_root, progress=False))
     again = store.load(build_mujoco_dataset(hopper, "medium", 200, num_envs=2, root=behavior_root, progress=False))
     assert np.array_equal(first.actions, again.actions) and np.array_equal(first.observations, again.observations)
+
+
+@pytest.mark.parametrize("quality", ["medium", "full-replay"])
+def test_a_build_does_not_depend_on_the_number_of_envs(behavior_root, quality):
+    """The data is what one env collects running the seeds in order: complete episodes, only
+    the last one of each policy's share cut at the budget (parallel envs used to cut every
+    running episode there, which biased replay levels toward short, truncated episodes)."""
+    hopper = get_sequence("d4rl-m").tasks[0]
+    one = store.load(build_mujoco_dataset(hopper, quality, 400, num_envs=1, root=behavior_root, progress=False))
+    many = store.load(build_mujoco_dataset(hopper, quality, 400, num_envs=4, root=behavior_root, progress=False))
+    assert np.array_equal(one.episode_lengths, many.episode_lengths)
+    # equal up to float rounding: the actor's batched matmuls round differently per batch size
+    np.testing.assert_allclose(one.observations, many.observations, atol=1e-4)
+    np.testing.assert_allclose(one.actions, many.actions, atol=1e-4)
+    # per policy share at most one episode is cut short by the budget
+    ends = many.episode_starts + many.episode_lengths - 1
+    meta = store.info(mujoco_dataset_id(hopper, quality, 400))
+    assert int(np.sum(many.timeouts[ends] & ~many.terminals[ends])) <= len(meta["segments"]) + int(
+        np.sum(many.episode_lengths == 1000))
 
 
 def test_every_quality_is_known():

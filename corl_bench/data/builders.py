@@ -127,7 +127,9 @@ def task_dataset_id(task: TaskSpec, quality: str, size: dict) -> str:
     """Our dataset id for a task: Meta-World data is sized in episodes, MuJoCo in transitions."""
     if task.kind == "metaworld":
         return store.dataset_id(task.kind, task.name, quality, f"{int(size['dataset_episodes'])}ep")
-    return store.dataset_id(task.kind, task.name, quality, f"{int(size['dataset_transitions'])}tr")
+    from corl_bench.data.mujoco_builder import mujoco_dataset_id
+
+    return mujoco_dataset_id(task, quality, int(size["dataset_transitions"]))
 
 
 def build_task_dataset(task: TaskSpec, quality: str, size: dict, progress: bool = True) -> str:

@@ -41,6 +41,14 @@ from corl_bench.sequences import TaskSpec
 
 MUJOCO_QUALITIES = ("random", "medium", "expert", "medium-expert", "medium-replay", "full-replay")
 LEVELS_FILE = "levels.json"
+# v2: replay stretches are split between the snapshots at their start and end (v1: start only).
+# v1: each policy's share is the seed-order prefix one env would collect (complete episodes,
+# the last one cut at the budget); v0 builds cut every episode running in a parallel env.
+BUILD_VERSION = 2
+
+
+def mujoco_dataset_id(task: TaskSpec, quality: str, transitions: int) -> str:
+    return store.dataset_id(task.kind, task.name, quality, f"{int(transitions)}tr", version=BUILD_VERSION)
 
 
 def behavior_root() -> Path:
@@ -121,22 +129,40 @@ def plan_segments(levels: dict, quality: str, transitions: int) -> list[Segment]
 
 
 def _replay_segments(levels: dict, end_step: int, transitions: int) -> list[Segment]:
+    """A stretch of training between two snapshots is rolled out half by the snapshot at its
+    start and half by the one at its end (SAC's policy improves along the stretch; the start
+    snapshot alone lags it: measured on Hopper-v5 by ``corl-bench data replay-check``, the
+    1-Wasserstein distance of the full-replay returns to the real buffer's fell from 172
+    to the value in datasets/README.md). The warm-up is uniform random actions."""
     warmup = min(int(levels.get("learning_starts", 0)), end_step)
-    snapshots = sorted((s["step"], s["file"]) for s in levels["snapshots"] if s["step"] < end_step)
-    stretches: list[tuple[str | None, int, int | None]] = []
+    snapshots = sorted((s["step"], s["file"]) for s in levels["snapshots"] if s["step"] <= end_step)
+    stretches: list[tuple[tuple, int]] = []  # ((policy, step) for each half, span)
     if warmup > 0:
-        stretches.append((None, warmup, None))
-    boundaries = [step for step, _ in snapshots] + [end_step]
-    for (step, name), following in zip(snapshots, boundaries[1:]):
+        stretches.append((((None, None),), warmup))
+    for (step, name), (following, next_name) in zip(snapshots, snapshots[1:]):
         start = max(step, warmup)
         if following > start:
-            stretches.append((name, following - start, step))
-    covered = sum(span for _, span, _ in stretches)
+            stretches.append((((name, step), (next_name, following)), following - start))
+    if snapshots and snapshots[-1][0] < end_step:  # training past the last snapshot
+        step, name = snapshots[-1]
+        stretches.append((((name, step),), end_step - max(step, warmup)))
+    covered = sum(span for _, span in stretches)
     if covered == 0:
         raise UsageError(f"{levels['env_id']}: no training stretch before step {end_step}")
-    counts = [int(transitions * span // covered) for _, span, _ in stretches]
+    counts = [int(transitions * span // covered) for _, span in stretches]
     counts[-1] += transitions - sum(counts)
-    return [Segment(name, count, step) for (name, _, step), count in zip(stretches, counts) if count > 0]
+    segments: list[Segment] = []
+    for (halves, _), count in zip(stretches, counts):
+        shares = [count // len(halves)] * len(halves)
+        shares[-1] += count - sum(shares)
+        for (name, step), share in zip(halves, shares):
+            if share <= 0:
+                continue
+            if segments and segments[-1].policy == name:
+                segments[-1].transitions += share
+            else:
+                segments.append(Segment(name, share, step))
+    return segments
 
 
 def _policy_fn(actor, task: TaskSpec, act_dim: int):
@@ -181,7 +207,7 @@ def build_mujoco_dataset(
     name = behavior_name(task)
     levels, snapshot_dir = read_levels(name, root)
     segments = plan_segments(levels, quality, transitions)
-    dataset = store.dataset_id(task.kind, task.name, quality, f"{transitions}tr")
+    dataset = mujoco_dataset_id(task, quality, transitions)
     venv = make_vector_env(task, num_envs)
     low, high = venv.single_action_space.low, venv.single_action_space.high
     started = time.perf_counter()

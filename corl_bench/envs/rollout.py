@@ -51,20 +51,30 @@ def run_episodes(
     max_transitions: int | None = None,
     observe: Callable[[np.ndarray, np.ndarray], None] | None = None,
 ) -> list[Episode]:
-    """Run one episode per seed (or until ``max_transitions`` steps, cutting the episodes
-    still running then, marked as truncated). Returns the episodes in completion order.
-    ``observe(rewards, restarted)`` is told after every step which slots start anew."""
+    """Run one episode per seed, in completion order; ``observe(rewards, restarted)`` is
+    told after every step which slots start anew.
+
+    With ``max_transitions`` the result is what ONE env would collect running the seeds in
+    order until that many steps: the complete episodes of the shortest seed-order prefix
+    that reaches the budget, the last one cut there (marked truncated), in seed order. A
+    slot starts the next seed only while the steps of the finished and running episodes are
+    below the budget, and running episodes finish, so every episode of that prefix is run
+    in full; the result does not depend on the number of parallel envs (at the cost of at
+    most ``num_envs - 1`` episodes run and dropped)."""
     n = venv.num_envs
-    queue = list(seeds)
+    queue = list(enumerate(seeds))
     slots: list[Episode | None] = [None] * n
+    order: dict[int, int] = {}  # id(episode) -> its index in ``seeds``
     rngs: list[np.random.Generator] = [np.random.default_rng(0)] * n
+    committed = 0  # steps of the finished and running episodes
 
     def start(i: int) -> int:
-        if not queue:
+        if not queue or (max_transitions is not None and committed >= max_transitions):
             slots[i] = None
             return 0
-        seed = queue.pop(0)
+        index, seed = queue.pop(0)
         slots[i] = Episode(seed=seed)
+        order[id(slots[i])] = index
         rngs[i] = np.random.default_rng(seed)
         return seed
 
@@ -76,16 +86,14 @@ def run_episodes(
             episode.success_steps.append(False)
     low, high = venv.single_action_space.low, venv.single_action_space.high
     finished: list[Episode] = []
-    taken = 0
     while any(slot is not None for slot in slots):
         actions = np.clip(np.asarray(act(observations, rngs), dtype=np.float64), low, high)
         observations, rewards, terminated, truncated, infos = venv.step(actions)
         success = np.asarray(infos["success"], dtype=float) >= 1.0 if "success" in infos else np.zeros(n, bool)
-        budget_hit = False
         for i, episode in enumerate(slots):
             if episode is None:
                 continue
-            taken += 1
+            committed += 1
             episode.length += 1
             episode.episode_return += float(rewards[i])
             episode.success |= bool(success[i])
@@ -96,16 +104,6 @@ def run_episodes(
                 episode.terminations.append(bool(terminated[i]))
                 episode.truncations.append(bool(truncated[i]))
                 episode.success_steps.append(bool(success[i]))
-            if max_transitions is not None and taken >= max_transitions:
-                budget_hit = True
-                break
-        if budget_hit:
-            for episode in slots:
-                if episode is not None and episode.length:
-                    if record and not episode.terminations[-1]:
-                        episode.truncations[-1] = True
-                    finished.append(episode)
-            return finished
         done = np.logical_or(terminated, truncated)
         if observe is not None:
             observe(np.asarray(rewards, dtype=np.float64), done)
@@ -121,4 +119,33 @@ def run_episodes(
             if slots[i] is not None and record:
                 slots[i].observations.append(observations[i])
                 slots[i].success_steps.append(False)
-    return finished
+    if max_transitions is None:
+        return finished
+    return _seed_order_prefix(sorted(finished, key=lambda e: order[id(e)]), max_transitions, record)
+
+
+def _seed_order_prefix(episodes: list[Episode], budget: int, record: bool) -> list[Episode]:
+    kept, total = [], 0
+    for episode in episodes:
+        if total >= budget:
+            break
+        cut = budget - total
+        if episode.length > cut:
+            _truncate(episode, cut, record)
+        kept.append(episode)
+        total += episode.length
+    return kept
+
+
+def _truncate(episode: Episode, length: int, record: bool) -> None:
+    """Cut an episode to its first ``length`` steps (a time-out at the last kept step)."""
+    if not record:
+        raise ValueError("cutting an episode to a transition budget needs record=True")
+    episode.length = length
+    episode.observations = episode.observations[: length + 1]
+    episode.success_steps = episode.success_steps[: length + 1]
+    for name in ("actions", "rewards", "terminations", "truncations"):
+        setattr(episode, name, getattr(episode, name)[:length])
+    episode.truncations[-1] = not episode.terminations[-1]
+    episode.episode_return = float(np.sum(episode.rewards))
+    episode.success = bool(np.any(episode.success_steps))

@@ -143,7 +143,7 @@ def run_method(
                                          "task_agnostic": task_agnostic, "datasets": dataset_ids})
     run = config["run"]
     evaluator = Evaluator(sequence, run["eval_episodes"], run["num_envs"], seed, task_agnostic,
-                          progress=progress)
+                          progress=progress, reference_scores=run.get("reference_scores"))
     count = len(sequence.tasks)
     last = np.full((count, count), np.nan)
     best = np.full((count, count), np.nan)

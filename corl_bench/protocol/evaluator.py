@@ -9,15 +9,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import yaml
 from tqdm import tqdm
 
+from corl_bench.data.references import load_reference_scores, reference_for, resolve_pair
 from corl_bench.envs import make_vector_env
 from corl_bench.envs.rollout import run_episodes
-from corl_bench.paths import DATASETS_SPEC_DIR
 from corl_bench.seeding import eval_episode_seeds
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
@@ -29,20 +27,16 @@ class TaskScore:
     episodes: int
 
 
-def load_reference_scores(path: Path | None = None) -> dict:
-    path = path or DATASETS_SPEC_DIR / "reference_scores.yaml"
-    return yaml.safe_load(path.read_text()) or {}
-
-
-def score_episodes(task: TaskSpec, returns: np.ndarray, successes: np.ndarray, references: dict) -> float:
-    """The task's score from its episodes: success rate, mean return, or D4RL-normalized return."""
+def score_episodes(task: TaskSpec, returns: np.ndarray, successes: np.ndarray, references: dict,
+                   pair: str | None = None) -> float:
+    """The task's score from its episodes: success rate, mean return, or D4RL-normalized
+    return against the ``pair`` of reference returns (default: the file's default pair)."""
     if task.score == "success_rate":
         return float(np.mean(successes))
     if task.score == "mean_return":
         return float(np.mean(returns))
     if task.score == "d4rl_normalized":
-        reference = references[task.env_id]
-        low, high = float(reference["random"]), float(reference["expert"])
+        low, high = reference_for(references, task.env_id, resolve_pair(references, pair))
         return float((np.mean(returns) - low) / (high - low))
     raise ValueError(f"unknown score '{task.score}' for task {task.name}")
 
@@ -57,6 +51,7 @@ class Evaluator:
         task_agnostic: bool = False,
         asynchronous: bool = False,
         progress: bool = False,
+        reference_scores: str | None = None,
     ):
         self.sequence = sequence
         self.episodes = int(episodes)
@@ -66,6 +61,7 @@ class Evaluator:
         self.asynchronous = asynchronous
         self.progress = progress
         self.references = load_reference_scores()
+        self.reference_pair = resolve_pair(self.references, reference_scores)
         self._envs: dict[int, object] = {}
         self.env_steps = 0
         self.seconds = 0.0
@@ -96,7 +92,7 @@ class Evaluator:
         returns = np.array([e.episode_return for e in sorted(episodes, key=lambda e: e.seed)])
         successes = np.array([e.success for e in sorted(episodes, key=lambda e: e.seed)], dtype=float)
         return TaskScore(
-            score=score_episodes(task, returns, successes, self.references),
+            score=score_episodes(task, returns, successes, self.references, self.reference_pair),
             mean_return=float(returns.mean()),
             episodes=len(episodes),
         )
