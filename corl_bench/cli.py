@@ -38,6 +38,13 @@ def _build_parser() -> argparse.ArgumentParser:
     report = commands.add_parser("report", help="tables and plots for an experiment")
     report.add_argument("experiment", type=Path)
     report.add_argument("--out", type=Path, default=None)
+    report.add_argument("--format", dest="formats", default="md,csv",
+                        help="md | csv | html, comma-separated (default md,csv); figures are always written")
+    report.add_argument("--compare", default=None,
+                        help="method whose probability of improvement over each other is shown "
+                             "(default: the best continual method by AP)")
+    report.add_argument("--reps", type=int, default=None, help="bootstrap replicates (default 2000)")
+    report.add_argument("--ci-seed", type=int, default=0, help="seed of the bootstrap (same seed, same CIs)")
 
     listing = commands.add_parser("list", help="list methods or sequences")
     listing.add_argument("what", help="methods | seqs")
@@ -121,7 +128,8 @@ def _cmd_report(args) -> int:
 
     if not args.experiment.exists():
         raise UsageError(f"no experiment directory {args.experiment}")
-    written = write_report(args.experiment, args.out)
+    written = write_report(args.experiment, args.out, args.formats, compare=args.compare, reps=args.reps,
+                           seed=args.ci_seed)
     print(written["text"])
     for path in written["files"]:
         print(f"wrote {path}")

@@ -252,38 +252,130 @@ def format_text(summary: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(experiment_dir: Path, out_dir: Path | None = None) -> dict:
-    """Load an experiment and write ``summary.csv``, ``summary.md`` and two PNGs per method.
+REPORT_FORMATS = ("md", "csv", "html")
 
-    Files go to ``out_dir`` (default ``<experiment_dir>/report``):
-    ``summary.csv``, ``summary.md``, ``<sequence>__<method>__heatmap.png`` and
-    ``<sequence>__<method>__curves.png``. Returns ``{"text": terminal text, "files": [paths]}``.
-    Raises :class:`~corl_bench.errors.UsageError` when there is no finished run.
+
+def parse_formats(text: str | None) -> tuple[str, ...]:
+    """``md,csv`` (the default) -> ("md", "csv"); an unknown format is a usage error."""
+    formats = tuple(dict.fromkeys(f.strip() for f in (text or "md,csv").split(",") if f.strip()))
+    unknown = [f for f in formats if f not in REPORT_FORMATS]
+    if unknown or not formats:
+        raise UsageError(f"unknown report format '{','.join(unknown) or text}'; valid: {', '.join(REPORT_FORMATS)} "
+                         "(comma-separated)")
+    return formats
+
+
+def write_report(experiment_dir: Path, out_dir: Path | None = None, formats=("md", "csv"),
+                 compare: str | None = None, reps: int | None = None, seed: int = 0) -> dict:
+    """Load an experiment and write its tables and figures to ``out_dir``
+    (default ``<experiment_dir>/report``).
+
+    Tables per format: ``csv`` -> ``summary.csv`` (mean ± std), ``intervals.csv`` (IQM and
+    CIs), ``improvement.csv`` (probability of improvement of ``compare``, default the best
+    continual method by AP, over each other continual method), ``fairness.csv``; ``md`` ->
+    ``summary.md`` (all tables, figures linked); ``html`` -> ``report.html`` (one
+    self-contained page, figures inlined). Figures, always, as PNG and PDF:
+    ``<sequence>__<method>__heatmap`` and ``__curves``; ``<sequence>__intervals``,
+    ``__profiles``, ``__compute``; ``<sequence>__<method>__optuna_history`` and
+    ``__optuna_importances`` for each tuned method whose study is readable. The bootstrap
+    is seeded (``seed``, ``reps`` replicates): the same call gives the same CIs.
+    Returns ``{"text": terminal text, "files": [paths]}``. Raises
+    :class:`~corl_bench.errors.UsageError` when there is no finished run.
     """
-    from corl_bench.report import plots  # selects the Agg backend; only needed here
+    from corl_bench.report import aggregate, document, plots, stats, studies
 
+    formats = parse_formats(",".join(formats) if not isinstance(formats, str) else formats)
+    reps = stats.DEFAULT_REPS if reps is None else int(reps)
+    if reps < 1:
+        raise UsageError(f"--reps must be a positive number of bootstrap replicates, got {reps}")
     experiment_dir = Path(experiment_dir)
     records = load_experiment(experiment_dir)
     if not records:
         raise UsageError(f"no finished runs under {experiment_dir}")
+    known = sorted({r.method for r in records})
+    if compare is not None and compare not in known:
+        from corl_bench.errors import unknown_choice
+
+        raise unknown_choice("--compare method (not in this experiment)", compare, known)
     out_dir = Path(out_dir) if out_dir is not None else experiment_dir / "report"
 
     summary = build_summary(records)
+    intervals = aggregate.build_intervals(records, reps=reps, seed=seed)
+    improvement = aggregate.build_improvement(records, compare, reps=reps, seed=seed)
+    fairness = aggregate.build_fairness(records)
+    matrices = aggregate.score_matrices(records)
+    tuned, study_notes = studies.tuned_studies(records, experiment_dir)
+    notes = _notes(summary) + study_notes
+
     files: list[Path] = []
-    csv_path = out_dir / "summary.csv"
-    atomic_write_text(csv_path, summary.to_csv(index=False, float_format="%.6f", na_rep="nan"))
-    files.append(csv_path)
-    md_path = out_dir / "summary.md"
-    atomic_write_text(md_path, format_markdown(summary))
-    files.append(md_path)
+    if "csv" in formats:
+        for name, frame in (("summary", summary), ("intervals", intervals), ("improvement", improvement),
+                            ("fairness", fairness)):
+            path = out_dir / f"{name}.csv"
+            atomic_write_text(path, frame.to_csv(index=False, float_format="%.6f", na_rep="nan"))
+            files.append(path)
 
-    groups: dict[tuple[str, str], list[RunRecord]] = defaultdict(list)
-    for record in records:
-        groups[(record.sequence, record.method)].append(record)
-    for (sequence, method), runs in sorted(groups.items()):
-        runs = sorted(runs, key=lambda r: r.seed)
-        stem = f"{sequence}__{method}"
-        files.append(plots.plot_heatmap(runs, out_dir / f"{stem}__heatmap.png"))
-        files.append(plots.plot_curves(runs, out_dir / f"{stem}__curves.png"))
+    sections = []
+    groups = aggregate.group_runs(records)
+    for sequence in sorted({r.sequence for r in records}):
+        figures: list[document.Figure] = []
 
-    return {"text": format_text(summary), "files": files}
+        def add(caption: str, written: list[Path], figures=figures) -> None:
+            files.extend(written)
+            figures.append(document.Figure(caption, written[0]))
+
+        for (seq, method), runs in groups.items():
+            if seq != sequence:
+                continue
+            stem = out_dir / f"{sequence}__{method}"
+            add(f"{method}: performance matrix (last, mean over seeds)",
+                plots.plot_heatmap(runs, stem.with_name(stem.name + "__heatmap.png")))
+            add(f"{method}: learning curves (mean ± std over seeds)",
+                plots.plot_curves(runs, stem.with_name(stem.name + "__curves.png")))
+        columns = [(h, aggregate.column_key(m, k)) for h, m, k in aggregate.INTERVAL_COLUMNS if k == "last"]
+        add("IQM and 95% CIs", plots.plot_intervals(intervals, sequence, columns,
+                                                     out_dir / f"{sequence}__intervals.png"))
+        final = {method: m[("average_performance", "last")] for (seq, method), m in matrices.items()
+                 if seq == sequence}
+        taus = _profile_thresholds(final)
+        profiles = {method: stats.performance_profile(scores, taus, reps=reps, seed=seed)
+                    for method, scores in final.items()}
+        references = {method for (seq, method), runs in groups.items() if seq == sequence and runs[0].is_reference}
+        add("performance profiles", plots.plot_profiles(profiles, taus, sequence, references,
+                                                        out_dir / f"{sequence}__profiles.png"))
+        add("score against compute", plots.plot_score_vs_compute(summary, fairness, sequence,
+                                                                  out_dir / f"{sequence}__compute.png"))
+        for entry in [t for t in tuned if t.sequence == sequence]:
+            stem = f"{sequence}__{entry.method}"
+            title = f"{entry.method} ({entry.study.study_name})"
+            frame = entry.study.trials_dataframe(attrs=("number", "value", "state"))
+            add(f"{entry.method}: Optuna optimization history",
+                plots.plot_optimization_history(frame, title, out_dir / f"{stem}__optuna_history.png"))
+            values, evaluator = studies.importances(entry.study)
+            add(f"{entry.method}: parameter importances",
+                plots.plot_importances(values, evaluator, title, out_dir / f"{stem}__optuna_importances.png"))
+        tables = [document.summary_table(summary, sequence), document.interval_table(intervals, sequence)]
+        poi = document.improvement_table(improvement, sequence)
+        tables += [poi] if poi is not None else []
+        tables.append(document.fairness_table(fairness, sequence))
+        sections.append(document.Section(sequence, tables, figures))
+
+    if "md" in formats:
+        path = out_dir / "summary.md"
+        atomic_write_text(path, document.markdown(sections, notes, out_dir))
+        files.append(path)
+    if "html" in formats:
+        path = out_dir / "report.html"
+        atomic_write_text(path, document.html_page(sections, notes, f"corl-bench report: {experiment_dir.name}"))
+        files.append(path)
+    return {"text": document.text(sections, notes), "files": files}
+
+
+def _profile_thresholds(final: dict[str, np.ndarray]) -> np.ndarray:
+    """101 thresholds over [0, 1] for success rates, else over the observed score range."""
+    values = np.concatenate([np.ravel(v) for v in final.values()]) if final else np.empty(0)
+    values = values[np.isfinite(values)]
+    if values.size == 0 or (values.min() >= 0.0 and values.max() <= 1.0):
+        return np.linspace(0.0, 1.0, 101)
+    low, high = float(values.min()), float(values.max())
+    return np.linspace(low, high if high > low else low + 1.0, 101)

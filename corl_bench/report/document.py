@@ -1,0 +1,253 @@
+"""The report as a document: tables (mean ± std, IQM with CIs, probability of improvement,
+fairness) and figures per sequence, rendered as terminal text, Markdown or one
+self-contained HTML page (figures inlined as base64 PNG).
+
+Every table keeps the non-continual references (multitask, separate) in their own block
+below a labelled separator; they are never ranked with the continual methods.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from corl_bench.report.aggregate import INTERVAL_COLUMNS, INTERVAL_LEGEND, column_key
+from corl_bench.report.tables import LEGEND, REFERENCES_LABEL, TABLE_COLUMNS, _cell
+
+POI_LEGEND = (
+    "P(X > Y) = probability that a run of X beats a run of Y on a task, averaged over tasks "
+    "(final scores, Mann-Whitney, rliable's definition), with a 95% stratified-bootstrap CI; "
+    "> 0.5 favours X."
+)
+FAIRNESS_LEGEND = (
+    "How each method was configured and what it cost (means over seeds; peak memory: max "
+    "over seeds). tuned = values from an Optuna study (`corl-bench tune --export`, then "
+    "`run --tuned`), with its trial budget; default = the card's values. Parameters = "
+    "the method's footprint (all models it keeps, at inference); retained = samples kept "
+    "across tasks."
+)
+
+
+@dataclass
+class Table:
+    title: str
+    headers: list[str]
+    rows: list[list[str]]
+    references: list[list[str]] = field(default_factory=list)
+    legend: str = ""
+
+
+@dataclass
+class Figure:
+    caption: str
+    png: Path
+
+
+@dataclass
+class Section:
+    sequence: str
+    tables: list[Table]
+    figures: list[Figure]
+
+
+def _fmt(value) -> str:
+    if value is None or not np.isfinite(float(value)):
+        return "n/a"
+    value = float(value)
+    return f"{0.0 if round(value, 3) == 0 else value:.3f}"
+
+
+def ci_cell(point, low, high) -> str:
+    if point is None or not np.isfinite(float(point)):
+        return "n/a"
+    return f"{_fmt(point)} [{_fmt(low)}, {_fmt(high)}]"
+
+
+def _count(value) -> str:
+    return "n/a" if value is None or not np.isfinite(float(value)) else f"{int(round(float(value))):,}"
+
+
+def _number(value, digits: int = 1) -> str:
+    return "n/a" if value is None or not np.isfinite(float(value)) else f"{float(value):.{digits}f}"
+
+
+def _split(part: pd.DataFrame, render) -> tuple[list[list[str]], list[list[str]]]:
+    continual, references = [], []
+    for _, row in part.iterrows():
+        (references if bool(row["reference"]) else continual).append(render(row))
+    return continual, references
+
+
+def summary_table(summary: pd.DataFrame, sequence: str) -> Table:
+    part = summary[summary["sequence"] == sequence]
+
+    def render(row):
+        return [str(row["method"]), *(_cell(row[f"{m}_mean"], row[f"{m}_std"]) for _, m in TABLE_COLUMNS),
+                str(int(row["seeds"]))]
+
+    rows, refs = _split(part, render)
+    return Table("Mean ± std over seeds", ["Method", *(h for h, _ in TABLE_COLUMNS), "seeds"], rows, refs, LEGEND)
+
+
+def interval_table(intervals: pd.DataFrame, sequence: str) -> Table:
+    part = intervals[intervals["sequence"] == sequence]
+
+    def render(row):
+        cells = [str(row["method"])]
+        for _, metric, kind in INTERVAL_COLUMNS:
+            key = column_key(metric, kind)
+            cells.append(ci_cell(row[f"{key}_iqm"], row[f"{key}_low"], row[f"{key}_high"]))
+        return cells + [f"{int(row['seeds'])} x {int(row['tasks'])}"]
+
+    rows, refs = _split(part, render)
+    legend = INTERVAL_LEGEND.format(reps=intervals.attrs.get("reps"), seed=intervals.attrs.get("seed"))
+    return Table("IQM [95% CI] over seeds x tasks", ["Method", *(h for h, _, _ in INTERVAL_COLUMNS),
+                                                      "seeds x tasks"], rows, refs, legend)
+
+
+def improvement_table(improvement: pd.DataFrame, sequence: str) -> Table | None:
+    part = improvement[improvement["sequence"] == sequence]
+    if len(part) == 0:
+        return None
+    rows = [[f"P({row['method']} > {row['other']})", ci_cell(row["probability"], row["low"], row["high"])]
+            for _, row in part.iterrows()]
+    return Table("Probability of improvement", ["Comparison", "P(X > Y) [95% CI]"], rows, [], POI_LEGEND)
+
+
+def _configuration(row) -> str:
+    if not row.get("tuned"):
+        return "default"
+    trials = row.get("trials")
+    budget = f", {int(trials)} trials" if trials is not None and np.isfinite(float(trials)) else ""
+    preset = f" at {row['tuning_preset']}" if isinstance(row.get("tuning_preset"), str) else ""
+    return f"tuned (study {row.get('study')}{budget}{preset})"
+
+
+def fairness_table(fairness: pd.DataFrame, sequence: str) -> Table:
+    part = fairness[fairness["sequence"] == sequence]
+
+    def render(row):
+        keys = row.get("tuned_keys") or ""
+        return [str(row["method"]), _configuration(row), keys if keys else "-", str(row.get("preset") or "n/a"),
+                _count(row.get("param_budget")), _count(row.get("parameters")),
+                _count(row.get("retained_samples")), _number(row.get("wall_time_s")),
+                _number(row.get("peak_rss_mb")), _number(row.get("peak_gpu_mb"))]
+
+    rows, refs = _split(part, render)
+    headers = ["Method", "Hyperparameters", "Tuned keys", "Preset", "Param budget", "Parameters",
+               "Retained samples", "Wall time (s)", "Peak RSS (MB)", "Peak GPU (MB)"]
+    return Table("Fairness", headers, rows, refs, FAIRNESS_LEGEND)
+
+
+# renderers ------------------------------------------------------------------------------
+def _md_table(table: Table) -> list[str]:
+    lines = [f"### {table.title}", "", "| " + " | ".join(table.headers) + " |",
+             "|" + "|".join(["---"] + ["---:"] * (len(table.headers) - 1)) + "|"]
+    lines += ["| " + " | ".join(cells) + " |" for cells in table.rows]
+    if table.references:
+        lines.append("| " + " | ".join([f"*{REFERENCES_LABEL}*", *[""] * (len(table.headers) - 1)]) + " |")
+        lines += ["| " + " | ".join(cells) + " |" for cells in table.references]
+    lines.append("")
+    if table.legend:
+        lines += [table.legend, ""]
+    return lines
+
+
+def _text_table(table: Table) -> list[str]:
+    body = table.rows + table.references
+    widths = [max(len(r[k]) for r in [table.headers, *body]) for k in range(len(table.headers))]
+
+    def render(cells: list[str]) -> str:
+        return "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()
+
+    lines = [f"-- {table.title} --", render(table.headers), render(["-" * w for w in widths])]
+    lines += [render(cells) for cells in table.rows]
+    if table.references:
+        lines.append(f"   ({REFERENCES_LABEL})")
+        lines += [render(cells) for cells in table.references]
+    return lines + [""]
+
+
+def _html_table(table: Table) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in table.headers)
+    rows = ["<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>" for cells in table.rows]
+    if table.references:
+        rows.append(f'<tr class="ref"><td colspan="{len(table.headers)}"><em>{html.escape(REFERENCES_LABEL)}'
+                    "</em></td></tr>")
+        rows += ['<tr class="refrow">' + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>"
+                 for cells in table.references]
+    legend = f'<p class="legend">{html.escape(table.legend)}</p>' if table.legend else ""
+    return (f"<h3>{html.escape(table.title)}</h3>\n<table><thead><tr>{head}</tr></thead><tbody>\n"
+            + "\n".join(rows) + f"\n</tbody></table>\n{legend}")
+
+
+def markdown(sections: list[Section], notes: list[str], out_dir: Path) -> str:
+    lines = ["# Results", ""]
+    for section in sections:
+        lines += [f"## {section.sequence}", ""]
+        for table in section.tables:
+            lines += _md_table(table)
+        if section.figures:
+            lines += ["### Figures", ""]
+            for figure in section.figures:
+                target = Path(figure.png)
+                relative = target.relative_to(out_dir) if target.is_relative_to(out_dir) else target
+                lines += [f"![{figure.caption}]({relative.as_posix()})", ""]
+    if notes:
+        lines += ["## Notes", ""] + [f"- {note}" for note in notes] + [""]
+    return "\n".join(lines)
+
+
+def text(sections: list[Section], notes: list[str]) -> str:
+    lines: list[str] = []
+    for section in sections:
+        lines.append(f"== {section.sequence} ==")
+        for table in section.tables:
+            lines += _text_table(table)
+    lines.append(f"Legend: {LEGEND}")
+    if notes:
+        lines.append("Notes:")
+        lines += [f"  - {note}" for note in notes]
+    return "\n".join(lines) + "\n"
+
+
+STYLE = """
+body { font-family: sans-serif; margin: 2em; max-width: 1400px; color: #222; }
+table { border-collapse: collapse; margin: 0.5em 0 0.3em 0; font-size: 0.9em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
+th:first-child, td:first-child { text-align: left; }
+tr.ref td { background: #f3f3f3; text-align: left; }
+tr.refrow td { color: #555; }
+.legend { font-size: 0.8em; color: #555; max-width: 1100px; }
+figure { display: inline-block; margin: 0.5em; vertical-align: top; }
+figure img { max-width: 680px; border: 1px solid #eee; }
+figcaption { font-size: 0.8em; color: #555; }
+"""
+
+
+def html_page(sections: list[Section], notes: list[str], title: str) -> str:
+    """One self-contained page: no external file, style or script; figures as data URIs."""
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+             f"<title>{html.escape(title)}</title><style>{STYLE}</style></head><body>",
+             f"<h1>{html.escape(title)}</h1>"]
+    contents = "".join(f'<li><a href="#seq-{html.escape(s.sequence)}">{html.escape(s.sequence)}</a></li>'
+                       for s in sections)
+    parts.append(f"<ul>{contents}</ul>")
+    for section in sections:
+        parts.append(f'<h2 id="seq-{html.escape(section.sequence)}">{html.escape(section.sequence)}</h2>')
+        parts += [_html_table(table) for table in section.tables]
+        if section.figures:
+            parts.append("<h3>Figures</h3>")
+        for figure in section.figures:
+            data = base64.b64encode(Path(figure.png).read_bytes()).decode("ascii")
+            parts.append(f'<figure><img alt="{html.escape(figure.caption)}" src="data:image/png;base64,{data}">'
+                         f"<figcaption>{html.escape(figure.caption)}</figcaption></figure>")
+    if notes:
+        parts.append("<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
