@@ -16,6 +16,19 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+def _count(text: str) -> int:
+    """A parameter count: 250000, 2.5e5 or 250k / 1.5M."""
+    scale = {"k": 1e3, "m": 1e6, "g": 1e9}.get(text[-1:].lower(), 1.0)
+    try:
+        value = float(text[:-1] if scale != 1.0 else text) * scale
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a parameter count like 250000, 2.5e5 or 1.5M, got '{text}'") \
+            from err
+    if value < 1 or value != int(value):
+        raise argparse.ArgumentTypeError(f"expected a positive whole parameter count, got '{text}'")
+    return int(value)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="corl-bench", description="Continual offline RL benchmark harness")
     commands = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
@@ -31,6 +44,8 @@ def _build_parser() -> argparse.ArgumentParser:
                      help="override a config value (repeatable), e.g. learner.lr=3e-4")
     run.add_argument("--task-agnostic", action="store_true", help="withhold the task id at evaluation")
     run.add_argument("--tuned", action="store_true", help="use the card's tuned values")
+    run.add_argument("--param-budget", type=_count, default=None, metavar="N",
+                     help="scale each learner's width so every method has about N parameters (e.g. 1e6)")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.add_argument("--resume", action="store_true",
                      help="keep finished jobs, continue interrupted ones from their last finished task")
@@ -114,7 +129,8 @@ def _cmd_run(args) -> int:
     if args.resume and args.out is None:
         raise UsageError("--resume needs the --out directory of the run to continue")
     plan = plan_experiment(parse_list(args.methods, "methods"), args.seq, parse_seeds(args.seeds), args.preset,
-                           args.assignments, args.out, args.device, args.task_agnostic, args.tuned)
+                           args.assignments, args.out, args.device, args.task_agnostic, args.tuned,
+                           args.param_budget)
     outcomes = execute(plan, progress=_progress(args), resume=args.resume)
     for outcome in outcomes:
         detail = f"({outcome.reason})" if outcome.reason else f"{outcome.timings.get('wall_time_s', 0):.1f}s"

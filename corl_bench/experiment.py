@@ -68,12 +68,17 @@ def plan_experiment(
     device: str = "cpu",
     task_agnostic: bool = False,
     tuned: bool = False,
+    param_budget: int | None = None,
 ) -> ExperimentPlan:
     sequence = get_sequence(sequence_name)
     sequence.require_available()
     if methods == ["all"]:
         methods = method_names()
     configs = {name: resolve_config(name, sequence, preset, assignments, tuned) for name in methods}
+    if param_budget is not None:  # matched capacity: each learner's width fitted to the budget
+        from corl_bench.capacity import fit_param_budget
+
+        configs = {name: fit_param_budget(config, sequence, param_budget) for name, config in configs.items()}
     lacking = missing_inputs(sequence, next(iter(configs.values()))["data"]["sources"])
     if lacking:
         raise UsageError(f"sequence '{sequence.name}' cannot run here yet: {lacking}")

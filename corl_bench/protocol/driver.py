@@ -13,7 +13,6 @@ from __future__ import annotations
 import io
 import os
 import platform
-import resource
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -30,6 +29,7 @@ from corl_bench.errors import UsageError
 from corl_bench.methods.base import Method
 from corl_bench.methods.registry import create_method
 from corl_bench.paths import PROJECT_ROOT
+from corl_bench.protocol.compute import peak_gpu_mb, peak_rss_mb, reset_peak_memory
 from corl_bench.protocol.evaluator import Evaluator
 from corl_bench.protocol.guard import TaskData, guarded
 from corl_bench.results import (
@@ -92,10 +92,6 @@ def configure_torch(device: str) -> None:
         torch.set_num_threads(int(os.environ.get("CORL_BENCH_THREADS", "1")))
 
 
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
-
-
 class RunLog:
     def __init__(self, path: Path, append: bool = False):
         self.path = path
@@ -128,6 +124,7 @@ def run_method(
         (out_dir / "log.txt").unlink()
     log = RunLog(out_dir / "log.txt", append=checkpoint is not None)
     configure_torch(device)
+    memory_scope = reset_peak_memory()  # this run's peak, not an earlier job's in the same process
     seed_everything(seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
     write_yaml(out_dir / "config.yaml", {**config, "sequence": sequence.name, "seed": seed,
@@ -224,8 +221,9 @@ def run_method(
         "eval_seconds": round(evaluator.seconds, 3),
         "eval_env_steps": evaluator.env_steps,
         "eval_env_steps_per_second": round(evaluator.steps_per_second, 1),
-        "peak_rss_mb": round(peak_rss_mb(), 1),
-        "peak_gpu_mb": round(torch.cuda.max_memory_allocated() / 2**20, 1) if torch.cuda.is_available() else None,
+        "peak_rss_mb": round(peak_rss_mb(memory_scope), 1),
+        "peak_rss_scope": memory_scope,
+        "peak_gpu_mb": None if peak_gpu_mb() is None else round(peak_gpu_mb(), 1),
         "footprint": method.footprint().to_dict(),
     }
     write_json(out_dir / "compute.json", timings)
