@@ -84,6 +84,8 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--forgetting-penalty", type=float, default=0.0)
     tune.add_argument("--storage", default=None, help="Optuna RDB URL (default: a journal under results/tuning/)")
     tune.add_argument("--study", default=None)
+    tune.add_argument("--workers", type=int, default=1,
+                      help="local worker processes on the one study (journal or PostgreSQL storage)")
     tune.add_argument("--export", action="store_true", help="write the best values into the card")
     tune.add_argument("--no-progress", action="store_true")
 
@@ -266,19 +268,31 @@ def _cmd_pretrain(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    from corl_bench.tuning import export_tuned, tunable_methods, tune
+    from corl_bench.tuning import export_tuned, tune, tune_all
 
     if args.all_baselines == bool(args.method):
         raise UsageError("tune needs exactly one of --method NAME or --all-baselines")
-    methods = tunable_methods() if args.all_baselines else [args.method]
-    for method in methods:
-        study, where = tune(method, args.seq, args.trials, args.preset, args.seed, args.storage,
-                            args.study if len(methods) == 1 else None, args.tuning_seeds,
-                            args.forgetting_penalty, progress=_progress(args))
-        best = study.best_trial
+    if args.all_baselines:
+        if args.study:
+            raise UsageError("--study names one study; --all-baselines names each method's study itself")
+        results, record = tune_all(args.seq, args.trials, args.preset, args.seed, args.storage, args.tuning_seeds,
+                                   args.forgetting_penalty, progress=_progress(args), workers=args.workers)
+    else:
+        study, where = tune(args.method, args.seq, args.trials, args.preset, args.seed, args.storage, args.study,
+                            args.tuning_seeds, args.forgetting_penalty, progress=_progress(args),
+                            workers=args.workers)
+        results, record = [(args.method, study, where)], None
+    for method, study, where in results:
+        try:
+            best = study.best_trial
+        except ValueError:
+            print(f"{method}: no completed trial yet ({len(study.trials)} trials in {where})")
+            continue
         print(f"{method}: best trial {best.number} objective {best.value:.4f} params {best.params} ({where})")
         if args.export:
             print(f"exported to {export_tuned(study, where, method, args.seq)}")
+    if record is not None:
+        print(f"budget and studies recorded in {record}")
     return 0
 
 

@@ -5,16 +5,21 @@
   evaluation seeds (``seeding.TUNING_SEED_OFFSET + k``), minus ``forgetting_penalty`` x
   forgetting when asked (documented in the study's user attributes).
 - Pruning: a median pruner fed the average score over the tasks seen so far after each task.
-- Storage: a journal file under ``results/tuning/`` by default (safe for local workers), or any
-  Optuna RDB URL. Studies resume with ``load_if_exists``; trials killed mid-way are failed by
-  heartbeats (RDB storages).
+- Storage: a journal file under ``results/tuning/`` by default (safe for several local worker
+  processes: ``workers``), or any Optuna RDB URL (sqlite for one process, PostgreSQL for many
+  machines). Studies resume with ``load_if_exists``; trials killed mid-way are marked failed:
+  by heartbeats on RDB storages, by a check of the recorded worker process on journals.
+- Budget: completed and pruned trials count; a failed trial is recorded and retried on resume.
+  ``tune_all`` gives every continual method the same budget and records it.
 - ``--export`` writes the best values into the card's ``tuned:`` section with provenance.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import re
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -67,41 +72,92 @@ def storage_for(url: str | None, study: str):
     raise UsageError(f"unknown storage '{url}'; use a journal (default) or an RDB URL (sqlite:///..., postgresql://...)")
 
 
-def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", seed: int = 0,
-         storage: str | None = None, study_name: str | None = None, tuning_seeds: int = 1,
-         forgetting_penalty: float = 0.0, progress: bool = False, out: Path | None = None,
-         fixed: list[str] | None = None):
+def _process_start(pid: int) -> str | None:
+    """The kernel's start time of ``pid`` (``/proc/<pid>/stat`` field 22), None if unknown."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat.rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _alive(worker: dict) -> bool:
+    pid = int(worker.get("pid", -1))
+    if pid <= 0:
+        return False
+    started = _process_start(pid)
+    if started is not None or Path("/proc").is_dir():
+        return started is not None and started == worker.get("started")  # a reused pid is not our worker
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def mark_worker(trial) -> None:
+    """Record which local process runs ``trial`` (host, pid, process start), for :func:`fail_stale_trials`."""
+    pid = os.getpid()
+    trial.set_user_attr("worker", {"host": socket.gethostname(), "pid": pid, "started": _process_start(pid)})
+
+
+def fail_stale_trials(study) -> list[int]:
+    """Mark as failed the running trials whose local worker process is gone; returns their numbers.
+
+    RDB storages do this themselves with heartbeats (any machine); journal files have no
+    heartbeat, so a trial records its host and process and a later ``tune`` on the same
+    host fails it when that process no longer exists. Trials of other hosts are left alone.
+    """
+    from optuna.trial import TrialState
+
+    host, failed = socket.gethostname(), []
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        worker = trial.user_attrs.get("worker") or {}
+        if worker.get("host") == host and not _alive(worker):
+            study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+            failed.append(trial.number)
+    return failed
+
+
+def _study_name(method: str, sequence_name: str, preset: str, seed: int) -> str:
+    return f"{method}-{sequence_name}-{preset}-s{seed}"
+
+
+def _open_study(study_name: str, storage: str | None, sampler_seed: int):
+    import optuna
+
+    backend, where = storage_for(storage, study_name)
+    study = optuna.create_study(
+        study_name=study_name, storage=backend, direction="maximize", load_if_exists=True,
+        sampler=optuna.samplers.TPESampler(seed=sampler_seed),
+        pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0),
+    )
+    return study, where
+
+
+def _objective(spec: dict):
+    """The trial objective of a study described by ``spec`` (plain values, so a worker
+    process can rebuild it)."""
     import optuna
 
     from corl_bench.experiment import execute, plan_experiment
 
-    card = load_card(method)
-    space = card.get("search_space") or {}
-    if not space:
-        raise UsageError(f"method '{method}' has no search_space in its card (references are not tuned)")
-    study_name = study_name or f"{method}-{sequence_name}-{preset}-s{seed}"
-    backend, where = storage_for(storage, study_name)
-    study = optuna.create_study(
-        study_name=study_name, storage=backend, direction="maximize", load_if_exists=True,
-        sampler=optuna.samplers.TPESampler(seed=seed),
-        pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0),
-    )
-    seeds = [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)]
-    study.set_user_attr("budget", {"trials": trials, "preset": preset, "tuning_seeds": seeds, "fixed": fixed or [],
-                                   "forgetting_penalty": forgetting_penalty, "sequence": sequence_name})
-    root = Path(out) if out else DEFAULT_STORAGE_DIR / study_name
+    space = load_card(spec["method"]).get("search_space") or {}
 
     def objective(trial):
-        assignments = list(fixed or []) + suggest(trial, space)
-        plan = plan_experiment([method], sequence_name, seeds, preset, assignments,
-                               root / f"trial{trial.number}", "cpu")
+        mark_worker(trial)
+        assignments = list(spec["fixed"]) + suggest(trial, space)
+        plan = plan_experiment([spec["method"]], spec["sequence"], spec["seeds"], spec["preset"], assignments,
+                               Path(spec["root"]) / f"trial{trial.number}", "cpu")
 
         def report(task_index: int, last: np.ndarray) -> None:
             trial.report(float(np.nanmean(last[task_index, : task_index + 1])), step=task_index)
             if trial.should_prune():
                 raise optuna.TrialPruned()
 
-        outcomes = execute(plan, progress=progress, on_task_end=report)
+        outcomes = execute(plan, progress=spec["progress"], on_task_end=report)
         failed = [o for o in outcomes if o.status != "finished"]
         if failed:
             if "TrialPruned" in (failed[0].reason or ""):
@@ -110,14 +166,112 @@ def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", se
         values = []
         for outcome in outcomes:
             value = average_performance(outcome.last)
-            if forgetting_penalty and outcome.last.shape[0] > 1:
-                value -= forgetting_penalty * forgetting(outcome.last)
+            if spec["forgetting_penalty"] and outcome.last.shape[0] > 1:
+                value -= spec["forgetting_penalty"] * forgetting(outcome.last)
             values.append(value)
         return float(np.mean(values))
 
-    remaining = max(0, trials - len([t for t in study.trials if t.state.is_finished()]))
-    study.optimize(objective, n_trials=remaining)
+    return objective
+
+
+def _counted(study) -> int:
+    """Trials that count against the budget: completed and pruned (a failed one is retried)."""
+    from optuna.trial import TrialState
+
+    return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED)))
+
+
+def _worker(spec: dict, worker: int, trials: int) -> None:
+    """One local worker process: its own sampler seed, the shared study, ``trials`` trials."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study, _ = _open_study(spec["study"], spec["storage"], spec["seed"] + worker)
+    study.optimize(_objective(spec), n_trials=trials, catch=(RuntimeError,))
+
+
+def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", seed: int = 0,
+         storage: str | None = None, study_name: str | None = None, tuning_seeds: int = 1,
+         forgetting_penalty: float = 0.0, progress: bool = False, out: Path | None = None,
+         fixed: list[str] | None = None, workers: int = 1):
+    """Run the study up to ``trials`` completed or pruned trials; returns ``(study, storage)``.
+
+    ``workers > 1`` starts that many local processes on the one study (a journal file or a
+    server database; sqlite is for one process). Worker k samples with seed ``seed + k``,
+    and the trials interleave, so only ``workers == 1`` is reproducible trial for trial.
+    A trial that fails (a crashed run) is recorded as failed and the study goes on.
+    """
+    import optuna
+
+    card = load_card(method)
+    if not (card.get("search_space") or {}):
+        raise UsageError(f"method '{method}' has no search_space in its card (references are not tuned)")
+    if trials < 1:
+        raise UsageError(f"--trials must be at least 1, got {trials}")
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}")
+    if workers > 1 and storage is not None and storage.startswith("sqlite"):
+        raise UsageError("sqlite is for one process; with --workers use the default journal or a PostgreSQL URL")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study_name = study_name or _study_name(method, sequence_name, preset, seed)
+    study, where = _open_study(study_name, storage, seed)
+    fail_stale_trials(study)
+    seeds = [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)]
+    study.set_user_attr("budget", {"trials": trials, "preset": preset, "tuning_seeds": seeds, "fixed": fixed or [],
+                                   "forgetting_penalty": forgetting_penalty, "sequence": sequence_name,
+                                   "workers": workers, "sampler_seed": seed})
+    spec = {"method": method, "sequence": sequence_name, "preset": preset, "seeds": seeds, "fixed": list(fixed or []),
+            "forgetting_penalty": forgetting_penalty, "progress": progress and workers == 1, "study": study_name,
+            "storage": storage, "seed": seed, "root": str(Path(out) if out else DEFAULT_STORAGE_DIR / study_name)}
+    remaining = max(0, trials - _counted(study))
+    if workers == 1 or remaining <= 1:
+        study.optimize(_objective(spec), n_trials=remaining, catch=(RuntimeError,))
+        return study, where
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")  # torch and forked threads do not mix
+    shares = [remaining // workers + (k < remaining % workers) for k in range(workers)]
+    processes = [context.Process(target=_worker, args=(spec, k, n), name=f"tune-worker-{k}")
+                 for k, n in enumerate(shares) if n > 0]
+    for process in processes:
+        process.start()
+    for process in processes:
+        process.join()
+    broken = [p.name for p in processes if p.exitcode != 0]
+    study, _ = _open_study(study_name, storage, seed)
+    fail_stale_trials(study)
+    if broken:
+        raise RuntimeError(f"tuning workers {', '.join(broken)} exited with an error; the study keeps its trials "
+                           "and the same command resumes it")
     return study, where
+
+
+def tune_all(sequence_name: str, trials: int, preset: str = "smoke", seed: int = 0, storage: str | None = None,
+             tuning_seeds: int = 1, forgetting_penalty: float = 0.0, progress: bool = False,
+             workers: int = 1, methods: list[str] | None = None, record_dir: Path | None = None):
+    """Tune every continual method with a search space on one budget (trials, preset, seeds),
+    and record that budget and each method's study in ``all-baselines-<seq>-<preset>-s<seed>.json``."""
+    from corl_bench.results import write_json
+
+    methods = methods or tunable_methods()
+    results, record = [], {"sequence": sequence_name, "trials": trials, "preset": preset, "seed": seed,
+                           "tuning_seeds": [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)],
+                           "forgetting_penalty": forgetting_penalty, "workers": workers,
+                           "date": _dt.date.today().isoformat(), "corl_bench": __version__, "studies": {}}
+    path = Path(record_dir or DEFAULT_STORAGE_DIR) / f"all-baselines-{sequence_name}-{preset}-s{seed}.json"
+    for method in methods:
+        study, where = tune(method, sequence_name, trials, preset, seed, storage, None, tuning_seeds,
+                            forgetting_penalty, progress, workers=workers)
+        results.append((method, study, where))
+        try:
+            best = study.best_trial
+        except ValueError:  # no completed trial (all pruned or failed)
+            best = None
+        record["studies"][method] = {"study": study.study_name, "storage": where, "counted_trials": _counted(study),
+                                     "best_trial": None if best is None else best.number,
+                                     "objective": None if best is None else float(best.value)}
+        write_json(path, record)  # after each method: a stopped run still says what it did
+    return results, path
 
 
 def export_tuned(study, storage_where: str, method: str, sequence_name: str, cards_dir: Path | None = None) -> Path:
@@ -129,7 +283,7 @@ def export_tuned(study, storage_where: str, method: str, sequence_name: str, car
         "values": dict(best.params),
         "study": study.study_name, "storage": storage_where, "trial": best.number,
         "objective": float(best.value), "trials": budget.get("trials"), "preset": budget.get("preset"),
-        "tuning_seeds": budget.get("tuning_seeds"), "date": _dt.date.today().isoformat(),
+        "tuning_seeds": budget.get("tuning_seeds"), "workers": budget.get("workers", 1), "date": _dt.date.today().isoformat(),
         "corl_bench": __version__,
     }}
     path = card_path(method, cards_dir) if cards_dir else card_path(method)

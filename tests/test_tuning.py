@@ -20,7 +20,7 @@ def _study(tmp_path, name):
     return tune("finetune", "cw3", FAST, preset="smoke", seed=7, study_name=name, out=tmp_path / name, fixed=CHEAP)
 
 
-def test_same_seed_sequentially_gives_the_same_best_parameters(tmp_path, monkeypatch, cw3_smoke_data):
+def test_same_seed_sequentially_gives_the_same_best_parameters(tmp_path, monkeypatch, capsys, cw3_smoke_data):
     monkeypatch.chdir(tmp_path)
     first, where = _study(tmp_path, "a")
     second, _ = _study(tmp_path, "b")
@@ -47,6 +47,26 @@ def test_same_seed_sequentially_gives_the_same_best_parameters(tmp_path, monkeyp
         assert tuned[section][field] == value
     assert tuned["provenance"]["tuned"]["study"] == "a"
 
+    # run --tuned picks the exported values up, the results say so, and the report shows the study
+    import functools
+
+    import corl_bench.experiment
+    from corl_bench.cli import main
+
+    monkeypatch.setattr(corl_bench.experiment, "resolve_config", functools.partial(resolve_config, cards_dir=cards))
+    out = tmp_path / "exp"
+    assert main(["run", "--methods", "finetune", "--seq", "cw3", "--preset", "smoke", "--tuned", "--out", str(out),
+                 "--no-progress", "--set", "run.eval_episodes=1", "--set", "run.num_envs=1"]) == 0
+    recorded = yaml.safe_load((out / "cw3" / "finetune" / "seed0" / "config.yaml").read_text())
+    assert recorded["provenance"]["tuned"]["values"] == first.best_params
+    assert recorded["learner"]["lr"] == first.best_params["learner.lr"]
+    capsys.readouterr()
+    assert main(["report", str(out), "--format", "md", "--reps", "100"]) == 0
+    markdown = (out / "report" / "summary.md").read_text()
+    assert f"tuned (study a, {FAST} trials at smoke)" in markdown
+    for kind in ("optuna_history", "optuna_importances"):
+        assert (out / "report" / f"cw3__finetune__{kind}.png").stat().st_size > 1000
+
 
 def test_tuned_without_a_study_is_a_usage_error(cw3):
     with pytest.raises(UsageError, match="no tuned values"):
@@ -57,3 +77,62 @@ def test_references_are_not_tuned():
     names = tunable_methods()
     assert "finetune" in names and "ewc" in names
     assert "multitask" not in names and "separate" not in names
+
+
+def test_two_workers_share_one_study(tmp_path, monkeypatch, cw3_smoke_data):
+    monkeypatch.chdir(tmp_path)
+    study, where = tune("finetune", "cw3", 3, preset="smoke", seed=1, study_name="w", out=tmp_path / "w",
+                        fixed=CHEAP, workers=2)
+    assert where.endswith("w.journal")
+    counted = [t for t in study.trials if t.state.name in ("COMPLETE", "PRUNED")]
+    assert len(study.trials) == len(counted) == 3
+    assert len({t.user_attrs["worker"]["pid"] for t in study.trials}) == 2  # two processes ran them
+    assert study.user_attrs["budget"]["workers"] == 2
+
+
+def test_a_killed_trial_is_marked_failed(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    from corl_bench.tuning import _open_study, fail_stale_trials, mark_worker
+
+    monkeypatch.chdir(tmp_path)
+    # a worker that starts a trial and is killed (SIGKILL) in the middle of it
+    killed = subprocess.run([sys.executable, "-c", (
+        "import os, signal\n"
+        "from corl_bench.tuning import _open_study, mark_worker\n"
+        "study, _ = _open_study('k', None, 0)\n"
+        "trial = study.ask()\n"
+        "mark_worker(trial)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n")], cwd=tmp_path, timeout=120)
+    assert killed.returncode == -9
+    study, _ = _open_study("k", None, 0)
+    alive = study.ask()  # this process's trial: still running
+    mark_worker(alive)
+    assert [t.state.name for t in study.trials] == ["RUNNING", "RUNNING"]
+    assert fail_stale_trials(study) == [0]
+    assert [t.state.name for t in study.trials] == ["FAIL", "RUNNING"]
+
+
+def test_all_baselines_records_one_budget(tmp_path, monkeypatch, cw3_smoke_data):
+    import json
+
+    from corl_bench.tuning import tune_all
+
+    monkeypatch.chdir(tmp_path)
+    results, path = tune_all("cw3", 1, preset="smoke", seed=0, methods=["finetune", "l2-bc"],
+                             record_dir=tmp_path / "record")
+    record = json.loads(path.read_text())
+    assert path.name == "all-baselines-cw3-smoke-s0.json"
+    assert record["trials"] == 1 and record["preset"] == "smoke" and record["tuning_seeds"]
+    assert set(record["studies"]) == {"finetune", "l2-bc"}
+    for method, study, _ in results:
+        assert record["studies"][method]["study"] == study.study_name
+        assert study.user_attrs["budget"]["trials"] == 1 and study.user_attrs["budget"]["preset"] == "smoke"
+
+
+def test_tune_input_errors():
+    with pytest.raises(UsageError, match="sqlite is for one process"):
+        tune("finetune", "cw3", 2, storage="sqlite:///x.db", workers=2)
+    with pytest.raises(UsageError, match="--workers must be at least 1"):
+        tune("finetune", "cw3", 2, workers=0)

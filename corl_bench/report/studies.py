@@ -78,7 +78,11 @@ def importances(study) -> tuple[dict[str, float] | None, str]:
     finished = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if len(finished) < 2 or not finished[0].params:
         return None, f"{name}; {len(finished)} finished trial(s)"
+    import warnings
+
     try:
-        return dict(optuna.importance.get_param_importances(study, evaluator=evaluator)), name
+        with warnings.catch_warnings():  # PED-ANOVA warns on few trials; the plot is labelled instead
+            warnings.simplefilter("ignore")
+            return dict(optuna.importance.get_param_importances(study, evaluator=evaluator)), name
     except (RuntimeError, ValueError) as err:
         return None, f"{name}: {err}"
