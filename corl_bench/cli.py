@@ -86,6 +86,8 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--study", default=None)
     tune.add_argument("--workers", type=int, default=1,
                       help="local worker processes on the one study (journal or PostgreSQL storage)")
+    tune.add_argument("--param-budget", type=_count, default=None, metavar="N",
+                      help="tune at a matched parameter count (as run --param-budget)")
     tune.add_argument("--export", action="store_true", help="write the best values into the card")
     tune.add_argument("--no-progress", action="store_true")
 
@@ -276,11 +278,12 @@ def _cmd_tune(args) -> int:
         if args.study:
             raise UsageError("--study names one study; --all-baselines names each method's study itself")
         results, record = tune_all(args.seq, args.trials, args.preset, args.seed, args.storage, args.tuning_seeds,
-                                   args.forgetting_penalty, progress=_progress(args), workers=args.workers)
+                                   args.forgetting_penalty, progress=_progress(args), workers=args.workers,
+                                   param_budget=args.param_budget)
     else:
         study, where = tune(args.method, args.seq, args.trials, args.preset, args.seed, args.storage, args.study,
                             args.tuning_seeds, args.forgetting_penalty, progress=_progress(args),
-                            workers=args.workers)
+                            workers=args.workers, param_budget=args.param_budget)
         results, record = [(args.method, study, where)], None
     for method, study, where in results:
         try:

@@ -150,7 +150,8 @@ def _objective(spec: dict):
         mark_worker(trial)
         assignments = list(spec["fixed"]) + suggest(trial, space)
         plan = plan_experiment([spec["method"]], spec["sequence"], spec["seeds"], spec["preset"], assignments,
-                               Path(spec["root"]) / f"trial{trial.number}", "cpu")
+                               Path(spec["root"]) / f"trial{trial.number}", "cpu",
+                               param_budget=spec.get("param_budget"))
 
         def report(task_index: int, last: np.ndarray) -> None:
             trial.report(float(np.nanmean(last[task_index, : task_index + 1])), step=task_index)
@@ -193,7 +194,7 @@ def _worker(spec: dict, worker: int, trials: int) -> None:
 def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", seed: int = 0,
          storage: str | None = None, study_name: str | None = None, tuning_seeds: int = 1,
          forgetting_penalty: float = 0.0, progress: bool = False, out: Path | None = None,
-         fixed: list[str] | None = None, workers: int = 1):
+         fixed: list[str] | None = None, workers: int = 1, param_budget: int | None = None):
     """Run the study up to ``trials`` completed or pruned trials; returns ``(study, storage)``.
 
     ``workers > 1`` starts that many local processes on the one study (a journal file or a
@@ -219,10 +220,10 @@ def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", se
     seeds = [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)]
     study.set_user_attr("budget", {"trials": trials, "preset": preset, "tuning_seeds": seeds, "fixed": fixed or [],
                                    "forgetting_penalty": forgetting_penalty, "sequence": sequence_name,
-                                   "workers": workers, "sampler_seed": seed})
+                                   "workers": workers, "sampler_seed": seed, "param_budget": param_budget})
     spec = {"method": method, "sequence": sequence_name, "preset": preset, "seeds": seeds, "fixed": list(fixed or []),
             "forgetting_penalty": forgetting_penalty, "progress": progress and workers == 1, "study": study_name,
-            "storage": storage, "seed": seed, "root": str(Path(out) if out else DEFAULT_STORAGE_DIR / study_name)}
+            "storage": storage, "seed": seed, "param_budget": param_budget, "root": str(Path(out) if out else DEFAULT_STORAGE_DIR / study_name)}
     remaining = max(0, trials - _counted(study))
     if workers == 1 or remaining <= 1:
         study.optimize(_objective(spec), n_trials=remaining, catch=(RuntimeError,))
@@ -248,7 +249,8 @@ def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", se
 
 def tune_all(sequence_name: str, trials: int, preset: str = "smoke", seed: int = 0, storage: str | None = None,
              tuning_seeds: int = 1, forgetting_penalty: float = 0.0, progress: bool = False,
-             workers: int = 1, methods: list[str] | None = None, record_dir: Path | None = None):
+             workers: int = 1, methods: list[str] | None = None, record_dir: Path | None = None,
+             param_budget: int | None = None):
     """Tune every continual method with a search space on one budget (trials, preset, seeds),
     and record that budget and each method's study in ``all-baselines-<seq>-<preset>-s<seed>.json``."""
     from corl_bench.results import write_json
@@ -257,11 +259,11 @@ def tune_all(sequence_name: str, trials: int, preset: str = "smoke", seed: int =
     results, record = [], {"sequence": sequence_name, "trials": trials, "preset": preset, "seed": seed,
                            "tuning_seeds": [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)],
                            "forgetting_penalty": forgetting_penalty, "workers": workers,
-                           "date": _dt.date.today().isoformat(), "corl_bench": __version__, "studies": {}}
+                           "param_budget": param_budget, "date": _dt.date.today().isoformat(), "corl_bench": __version__, "studies": {}}
     path = Path(record_dir or DEFAULT_STORAGE_DIR) / f"all-baselines-{sequence_name}-{preset}-s{seed}.json"
     for method in methods:
         study, where = tune(method, sequence_name, trials, preset, seed, storage, None, tuning_seeds,
-                            forgetting_penalty, progress, workers=workers)
+                            forgetting_penalty, progress, workers=workers, param_budget=param_budget)
         results.append((method, study, where))
         try:
             best = study.best_trial
@@ -283,7 +285,8 @@ def export_tuned(study, storage_where: str, method: str, sequence_name: str, car
         "values": dict(best.params),
         "study": study.study_name, "storage": storage_where, "trial": best.number,
         "objective": float(best.value), "trials": budget.get("trials"), "preset": budget.get("preset"),
-        "tuning_seeds": budget.get("tuning_seeds"), "workers": budget.get("workers", 1), "date": _dt.date.today().isoformat(),
+        "tuning_seeds": budget.get("tuning_seeds"), "workers": budget.get("workers", 1),
+        "param_budget": budget.get("param_budget"), "date": _dt.date.today().isoformat(),
         "corl_bench": __version__,
     }}
     path = card_path(method, cards_dir) if cards_dir else card_path(method)

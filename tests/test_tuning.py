@@ -121,8 +121,11 @@ def test_all_baselines_records_one_budget(tmp_path, monkeypatch, cw3_smoke_data)
 
     monkeypatch.chdir(tmp_path)
     results, path = tune_all("cw3", 1, preset="smoke", seed=0, methods=["finetune", "l2-bc"],
-                             record_dir=tmp_path / "record")
+                             record_dir=tmp_path / "record", param_budget=20_000)
     record = json.loads(path.read_text())
+    assert record["param_budget"] == 20_000
+    trial_config = next((tmp_path / "results" / "tuning").glob("finetune-*/trial0/cw3/finetune/seed*/config.yaml"))
+    assert yaml.safe_load(trial_config.read_text())["provenance"]["param_budget"]["target"] == 20_000
     assert path.name == "all-baselines-cw3-smoke-s0.json"
     assert record["trials"] == 1 and record["preset"] == "smoke" and record["tuning_seeds"]
     assert set(record["studies"]) == {"finetune", "l2-bc"}
