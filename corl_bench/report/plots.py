@@ -283,14 +283,20 @@ def plot_score_vs_compute(summary: pd.DataFrame, fairness: pd.DataFrame, sequenc
         if len(shown) == 0:
             _no_data(ax, f"no {label} recorded")
             continue
-        for _, row in shown.iterrows():
+        for k, (_, row) in enumerate(shown.sort_values(column).iterrows()):
             colour = "grey" if bool(row["reference"]) else "tab:blue"
             ax.errorbar([row[column]], [row["average_performance_mean"]],
                         yerr=[[row["average_performance_std"] or 0.0]], fmt="o", color=colour, capsize=3)
+            # staggered labels: methods at matched compute sit on one point
             ax.annotate(str(row["method"]), (row[column], row["average_performance_mean"]), fontsize=7,
-                        xytext=(4, 4), textcoords="offset points")
-        ax.set_xscale("log")
-        ax.set_xlabel(label + " (log)")
+                        xytext=(4, 4 + 9 * (k % 4)), textcoords="offset points")
+        values = shown[column].astype(float)
+        if values.max() > 10 * values.min():  # log only where the range spans a decade
+            ax.set_xscale("log")
+            label += " (log)"
+        else:
+            ax.ticklabel_format(axis="x", style="plain", useOffset=False)
+        ax.set_xlabel(label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("AP (mean ± std over seeds)")
     fig.suptitle(f"{sequence}: score against compute (grey: non-continual references)", fontsize=10, y=1.02)
