@@ -16,6 +16,19 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+def _count(text: str) -> int:
+    """A parameter count: 250000, 2.5e5 or 250k / 1.5M."""
+    scale = {"k": 1e3, "m": 1e6, "g": 1e9}.get(text[-1:].lower(), 1.0)
+    try:
+        value = float(text[:-1] if scale != 1.0 else text) * scale
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a parameter count like 250000, 2.5e5 or 1.5M, got '{text}'") \
+            from err
+    if value < 1 or value != int(value):
+        raise argparse.ArgumentTypeError(f"expected a positive whole parameter count, got '{text}'")
+    return int(value)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="corl-bench", description="Continual offline RL benchmark harness")
     commands = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
@@ -31,6 +44,8 @@ def _build_parser() -> argparse.ArgumentParser:
                      help="override a config value (repeatable), e.g. learner.lr=3e-4")
     run.add_argument("--task-agnostic", action="store_true", help="withhold the task id at evaluation")
     run.add_argument("--tuned", action="store_true", help="use the card's tuned values")
+    run.add_argument("--param-budget", type=_count, default=None, metavar="N",
+                     help="scale each learner's width so every method has about N parameters (e.g. 1e6)")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.add_argument("--resume", action="store_true",
                      help="keep finished jobs, continue interrupted ones from their last finished task")
@@ -38,6 +53,13 @@ def _build_parser() -> argparse.ArgumentParser:
     report = commands.add_parser("report", help="tables and plots for an experiment")
     report.add_argument("experiment", type=Path)
     report.add_argument("--out", type=Path, default=None)
+    report.add_argument("--format", dest="formats", default="md,csv",
+                        help="md | csv | html, comma-separated (default md,csv); figures are always written")
+    report.add_argument("--compare", default=None,
+                        help="method whose probability of improvement over each other is shown "
+                             "(default: the best continual method by AP)")
+    report.add_argument("--reps", type=int, default=None, help="bootstrap replicates (default 2000)")
+    report.add_argument("--ci-seed", type=int, default=0, help="seed of the bootstrap (same seed, same CIs)")
 
     listing = commands.add_parser("list", help="list methods or sequences")
     listing.add_argument("what", help="methods | seqs")
@@ -62,6 +84,10 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--forgetting-penalty", type=float, default=0.0)
     tune.add_argument("--storage", default=None, help="Optuna RDB URL (default: a journal under results/tuning/)")
     tune.add_argument("--study", default=None)
+    tune.add_argument("--workers", type=int, default=1,
+                      help="local worker processes on the one study (journal or PostgreSQL storage)")
+    tune.add_argument("--param-budget", type=_count, default=None, metavar="N",
+                      help="tune at a matched parameter count (as run --param-budget)")
     tune.add_argument("--export", action="store_true", help="write the best values into the card")
     tune.add_argument("--no-progress", action="store_true")
 
@@ -117,7 +143,8 @@ def _cmd_run(args) -> int:
     if args.resume and args.out is None:
         raise UsageError("--resume needs the --out directory of the run to continue")
     plan = plan_experiment(parse_list(args.methods, "methods"), args.seq, parse_seeds(args.seeds), args.preset,
-                           args.assignments, args.out, args.device, args.task_agnostic, args.tuned)
+                           args.assignments, args.out, args.device, args.task_agnostic, args.tuned,
+                           args.param_budget)
     outcomes = execute(plan, progress=_progress(args), resume=args.resume)
     for outcome in outcomes:
         detail = f"({outcome.reason})" if outcome.reason else f"{outcome.timings.get('wall_time_s', 0):.1f}s"
@@ -131,7 +158,8 @@ def _cmd_report(args) -> int:
 
     if not args.experiment.exists():
         raise UsageError(f"no experiment directory {args.experiment}")
-    written = write_report(args.experiment, args.out)
+    written = write_report(args.experiment, args.out, args.formats, compare=args.compare, reps=args.reps,
+                           seed=args.ci_seed)
     print(written["text"])
     for path in written["files"]:
         print(f"wrote {path}")
@@ -274,19 +302,32 @@ def _cmd_pretrain(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    from corl_bench.tuning import export_tuned, tunable_methods, tune
+    from corl_bench.tuning import export_tuned, tune, tune_all
 
     if args.all_baselines == bool(args.method):
         raise UsageError("tune needs exactly one of --method NAME or --all-baselines")
-    methods = tunable_methods() if args.all_baselines else [args.method]
-    for method in methods:
-        study, where = tune(method, args.seq, args.trials, args.preset, args.seed, args.storage,
-                            args.study if len(methods) == 1 else None, args.tuning_seeds,
-                            args.forgetting_penalty, progress=_progress(args))
-        best = study.best_trial
+    if args.all_baselines:
+        if args.study:
+            raise UsageError("--study names one study; --all-baselines names each method's study itself")
+        results, record = tune_all(args.seq, args.trials, args.preset, args.seed, args.storage, args.tuning_seeds,
+                                   args.forgetting_penalty, progress=_progress(args), workers=args.workers,
+                                   param_budget=args.param_budget)
+    else:
+        study, where = tune(args.method, args.seq, args.trials, args.preset, args.seed, args.storage, args.study,
+                            args.tuning_seeds, args.forgetting_penalty, progress=_progress(args),
+                            workers=args.workers, param_budget=args.param_budget)
+        results, record = [(args.method, study, where)], None
+    for method, study, where in results:
+        try:
+            best = study.best_trial
+        except ValueError:
+            print(f"{method}: no completed trial yet ({len(study.trials)} trials in {where})")
+            continue
         print(f"{method}: best trial {best.number} objective {best.value:.4f} params {best.params} ({where})")
         if args.export:
             print(f"exported to {export_tuned(study, where, method, args.seq)}")
+    if record is not None:
+        print(f"budget and studies recorded in {record}")
     return 0
 
 
