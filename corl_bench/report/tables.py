@@ -104,6 +104,12 @@ def build_summary(records: list[RunRecord]) -> pd.DataFrame:
     rows = []
     for sequence in sorted(by_sequence):
         seq_records = by_sequence[sequence]
+        pairs = sorted({str(r.config.get("run", {}).get("reference_scores")) for r in seq_records
+                        if r.config.get("run", {}).get("reference_scores")})
+        if pairs:
+            notes.append(f"{sequence}: normalized scores use the '{', '.join(pairs)}' reference returns "
+                         "(datasets/reference_scores.yaml; --set run.reference_scores=... picks another pair)"
+                         + ("; runs disagree, so their scores are not comparable" if len(pairs) > 1 else ""))
         by_seed, fallback, ref_names = _reference_aucs(sequence, seq_records, notes)
         has_continual = any(not r.is_reference for r in seq_records)
         if fallback is None and has_continual:
