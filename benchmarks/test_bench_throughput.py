@@ -65,3 +65,18 @@ def test_build_dataset(benchmark, sequence):
 
     benchmark.pedantic(build, rounds=2, iterations=1)
     benchmark.extra_info["transitions_per_second"] = 10 * 200 / benchmark.stats.stats.mean
+
+
+@pytest.mark.parametrize("num_envs", [1, 4, 8])
+def test_build_mujoco_dataset(benchmark, num_envs):
+    """Hopper-v5 medium data from the shipped SAC snapshot: 5000 transitions with 1 and N
+    vector envs (one batched actor call per step for all envs). The data is the same for
+    every N (tests/test_mujoco_data.py); only the speed differs."""
+    from corl_bench.data.mujoco_builder import build_mujoco_dataset
+
+    hopper = get_sequence("d4rl-m").tasks[0]
+    seeds = iter(range(100))
+    benchmark.pedantic(lambda: build_mujoco_dataset(hopper, "medium", 5000, build_seed=next(seeds),
+                                                    num_envs=num_envs, progress=False),
+                       rounds=2, iterations=1)
+    benchmark.extra_info["transitions_per_second"] = 5000 / benchmark.stats.stats.mean
