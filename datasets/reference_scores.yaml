@@ -15,6 +15,7 @@ Hopper-v5:
   v5: {random: 16.176, expert: 3418.385, random_std: 12.389, random_episodes: 100, random_seeds: "100000000..100000099", expert_std: 13.582, expert_snapshot: "step_280000.pt (step 280000)", expert_episodes: 10, expert_seeds: "10000..10009", source: "corl-bench measured (v5 env)"}
 Walker2d-v5:
   d4rl: {random: 1.629008, expert: 4592.3, source: "D4RL walker2d REF_MIN/REF_MAX (v2 env)"}
+  v5: {random: 0.96, expert: 2715.913, random_std: 4.841, random_episodes: 100, random_seeds: "100000000..100000099", expert_std: 324.956, expert_snapshot: "step_290000.pt (step 290000)", expert_episodes: 10, expert_seeds: "10000..10009", source: "corl-bench measured (v5 env)"}
 HalfCheetah-v5:
   d4rl: {random: -280.178953, expert: 12135.0, source: "D4RL halfcheetah REF_MIN/REF_MAX (v2 env)"}
 Ant-v5:

@@ -24,14 +24,20 @@ def test_expert_snapshot_loads_without_sb3_and_matches_its_json(name, monkeypatc
         return real_import(module, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", no_sb3)
-    from corl_bench.data.behavior import load_behavior_policy
+    from corl_bench.data.behavior import _evaluate, load_behavior_policy
 
     levels = json.loads((behavior_root() / name / "levels.json").read_text())
     actor = load_behavior_policy(behavior_root() / name / "snapshots" / levels["expert"])
     meta = actor.metadata
+    # the JSON's own evaluation, re-run the same way (its episodes in lockstep, one batched
+    # actor call per step): the same returns, bit for bit up to float printing
+    replayed, _ = _evaluate(actor, meta["env_id"], len(meta["eval_returns"]))
+    np.testing.assert_allclose(replayed, meta["eval_returns"], rtol=1e-6)
+    # one episode at a time the actor's matmuls round differently, and Walker2d amplifies that
+    # into other trajectories: the mean return of such episodes lies in the stated band
     env = gym.make(meta["env_id"])
     returns = []
-    for seed in meta["eval_seeds"][:2]:  # the JSON's own evaluation episodes
+    for seed in meta["eval_seeds"][:2]:
         obs, _ = env.reset(seed=seed)
         total, done = 0.0, False
         while not done:
@@ -39,7 +45,6 @@ def test_expert_snapshot_loads_without_sb3_and_matches_its_json(name, monkeypatc
             total += float(reward)
             done = terminated or truncated
         returns.append(total)
-    np.testing.assert_allclose(returns, meta["eval_returns"][:2], rtol=1e-3)
     band = meta["eval_return_mean"] + np.array([-3, 3]) * max(meta["eval_return_std"], 1.0)
     assert band[0] <= np.mean(returns) <= band[1]
 
