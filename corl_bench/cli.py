@@ -34,6 +34,10 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.add_argument("--resume", action="store_true",
                      help="keep finished jobs, continue interrupted ones from their last finished task")
+    run.add_argument("--force", action="store_true", help="replace the results already in --out")
+    run.add_argument("--jobs", type=int, default=1, metavar="N", help="run up to N jobs at once (local processes)")
+    run.add_argument("--executor", default="local", help="local | ray")
+    run.add_argument("--address", default=None, help="with --executor ray: the cluster (e.g. auto, HOST:6379)")
 
     report = commands.add_parser("report", help="tables and plots for an experiment")
     report.add_argument("experiment", type=Path)
@@ -102,25 +106,50 @@ def _progress(args) -> bool:
 
 
 def _cmd_run(args) -> int:
-    from corl_bench.experiment import execute, parse_list, parse_seeds, plan_experiment
+    from corl_bench.executors import make_executor
+    from corl_bench.experiment import (
+        check_output,
+        describe_failure,
+        execute,
+        parse_list,
+        parse_seeds,
+        plan_experiment,
+    )
 
     if args.resume and args.out is None:
         raise UsageError("--resume needs the --out directory of the run to continue")
+    executor = make_executor(args.executor, args.jobs, args.address)
+    if args.out is not None:  # before planning, which may take a while
+        check_output(args.out, args.resume, args.force)
     plan = plan_experiment(parse_list(args.methods, "methods"), args.seq, parse_seeds(args.seeds), args.preset,
                            args.assignments, args.out, args.device, args.task_agnostic, args.tuned)
-    outcomes = execute(plan, progress=_progress(args), resume=args.resume)
+    outcomes = execute(plan, progress=_progress(args), resume=args.resume, executor=executor, force=args.force)
+    failed = [o for o in outcomes if o.status != "finished"]
     for outcome in outcomes:
+        if outcome in failed:
+            continue
         detail = f"({outcome.reason})" if outcome.reason else f"{outcome.timings.get('wall_time_s', 0):.1f}s"
         print(f"{outcome.method:>12} seed{outcome.seed}: {outcome.status} {detail}")
     print(f"results: {plan.out}")
-    return 1 if any(o.status != "finished" for o in outcomes) else 0
+    if failed:
+        print(f"{len(failed)} of {len(outcomes)} jobs failed:")
+        for outcome in failed:
+            print(f"{outcome.method:>12} seed{outcome.seed}: failed: "
+                  f"{describe_failure(outcome.timings.get('failure', {'reason': outcome.reason}))}")
+    return 1 if failed else 0
 
 
 def _cmd_report(args) -> int:
+    from corl_bench.experiment import describe_failure, failed_jobs
     from corl_bench.report import write_report
 
     if not args.experiment.exists():
         raise UsageError(f"no experiment directory {args.experiment}")
+    failed = failed_jobs(args.experiment)
+    if failed:  # first, so that they show even when no job finished
+        print(f"failed jobs ({len(failed)}), not in the tables:")
+        for entry in failed:
+            print(f"  {entry['sequence']}/{entry['method']}/seed{entry['seed']}: {describe_failure(entry)}")
     written = write_report(args.experiment, args.out)
     print(written["text"])
     for path in written["files"]:

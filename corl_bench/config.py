@@ -130,6 +130,13 @@ def set_dotted(config: dict, dotted: str, value) -> None:
     node[leaf] = value
 
 
+def get_dotted(config: dict, dotted: str):
+    node = config
+    for part in dotted.split("."):
+        node = node[part]
+    return node
+
+
 def parse_assignments(assignments: list[str]) -> dict[str, object]:
     parsed = {}
     for item in assignments:
@@ -153,12 +160,74 @@ def _number_or_self(value):
     return value
 
 
-def _apply(config: dict, values: dict, origin: str) -> None:
+def _apply(config: dict, values: dict, origin: str, check_types: bool = False) -> None:
     valid = flatten(config)
     for dotted, value in values.items():
         if dotted not in valid:
             raise unknown_choice(f"key (in {origin})", dotted, sorted(valid))
+        if check_types:
+            value = checked_type(dotted, valid[dotted], value, origin)
         set_dotted(config, dotted, value)
+
+
+def checked_type(dotted: str, current, value, origin: str = "--set"):
+    """``value`` for a key whose default is ``current``, of the default's type: an int key
+    takes integers (``1e3`` too), a float key any number, a bool key true/false, a string
+    key a string, a list key a list. A key whose default is null takes anything."""
+    if current is None or value is None:
+        return value
+
+    def wrong(expected: str):
+        return UsageError(f"{dotted} (in {origin}) expects {expected}, got {value!r}")
+
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise wrong("true or false")
+    elif isinstance(current, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not float(value).is_integer():
+            raise wrong("an integer")
+        value = int(value)
+    elif isinstance(current, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise wrong("a number")
+        value = float(value)
+    elif isinstance(current, str):
+        if not isinstance(value, str):
+            raise wrong("a string")
+    elif isinstance(current, list):
+        if not isinstance(value, list):
+            raise wrong("a list like [64, 64]")
+    return value
+
+
+# values outside these ranges are refused whatever set them (card, preset, tuned, --set)
+RANGES: dict[str, tuple[float, str]] = {
+    "run.steps_per_task": (1, ">= 1"),
+    "run.eval_every": (0, ">= 0 (0: at the end of each task)"),
+    "run.eval_episodes": (1, ">= 1"),
+    "run.num_envs": (1, ">= 1"),
+    "run.dataset_episodes": (1, ">= 1"),
+    "run.dataset_transitions": (1, ">= 1"),
+    "run.pretrain_steps": (0, ">= 0"),
+}
+
+
+def check_ranges(config: dict) -> None:
+    flat = flatten({k: v for k, v in config.items() if k != "provenance"})
+    for dotted, value in flat.items():
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            continue
+        leaf = dotted.rsplit(".", 1)[-1]
+        if dotted in RANGES:
+            low, text = RANGES[dotted]
+            if value < low:
+                raise UsageError(f"{dotted} must be {text}, got {value}")
+        elif (leaf == "lr" or leaf.startswith("lr_")) and not value > 0:
+            raise UsageError(f"{dotted} must be > 0, got {value}")
+        elif leaf.endswith("batch_size") and value < 1:
+            raise UsageError(f"{dotted} must be >= 1, got {value}")
+        elif value != value or value in (float("inf"), float("-inf")):
+            raise UsageError(f"{dotted} must be a finite number, got {value}")
 
 
 def resolve_config(
@@ -198,7 +267,9 @@ def resolve_config(
         tuned_values = tuned_entry.get("values", {})
         _apply(config, tuned_values, f"{card_path(name, cards_dir).name} tuned.{name}@{sequence.name}")
     user = parse_assignments(assignments or [])
-    _apply(config, user, "--set")
+    _apply(config, user, "--set", check_types=True)
+    user = {key: get_dotted(config, key) for key in user}  # as applied (1e3 -> 1000 for an int key)
+    check_ranges(config)
     config["provenance"] = {
         "card": str(card_path(name, cards_dir).name),
         "sequence_overrides": overrides,

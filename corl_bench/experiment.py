@@ -7,8 +7,10 @@ failed with its reason; the other jobs go on and keep their results.
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
 import time
-import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,8 +19,9 @@ import torch
 from corl_bench.config import resolve_config
 from corl_bench.data.builders import ensure_sequence_data, missing_inputs
 from corl_bench.errors import UsageError
+from corl_bench.executors import Executor, InProcessExecutor, Job, JobContext
 from corl_bench.methods.registry import create_method, method_names
-from corl_bench.protocol.driver import RunOutcome, load_datasets, run_method
+from corl_bench.protocol.driver import RunOutcome, load_datasets
 from corl_bench.results import run_dir, write_json
 from corl_bench.sequences import get_sequence
 
@@ -53,9 +56,14 @@ def parse_list(text: str, what: str) -> list[str]:
 
 def parse_seeds(text: str) -> list[int]:
     try:
-        return [int(s) for s in parse_list(text, "seeds")]
+        seeds = [int(s) for s in parse_list(text, "seeds")]
     except ValueError as err:
         raise UsageError(f"--seeds expects integers like 0,1,2, got '{text}'") from err
+    if any(seed < 0 for seed in seeds):
+        raise UsageError(f"--seeds expects non-negative integers, got '{text}'")
+    if len(set(seeds)) != len(seeds):
+        raise UsageError(f"--seeds names a seed twice: '{text}'")
+    return seeds
 
 
 def plan_experiment(
@@ -86,50 +94,137 @@ def plan_experiment(
     return ExperimentPlan(sequence, methods, seeds, configs, out, device, task_agnostic)
 
 
-def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False, on_task_end=None) -> list[RunOutcome]:
+def check_output(out: Path, resume: bool = False, force: bool = False) -> None:
+    """Before anything is written: ``--out`` must be a writable directory, and one that
+    already holds results needs ``--resume`` (continue them) or ``--force`` (replace them)."""
+    out = Path(out)
+    if resume and force:
+        raise UsageError("--resume and --force exclude each other: continue the results, or replace them")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a directory")
+    if out.is_dir() and not resume and not force and has_results(out):
+        raise UsageError(f"--out {out} already holds results; add --resume to continue them or --force to "
+                         "replace them")
+    existing = out
+    while not existing.exists():  # the nearest existing parent must let us create the rest
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"--out {out} is not writable: {existing} is a file")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out} is not writable: no write permission on {existing}")
+
+
+def has_results(out: Path) -> bool:
+    return (Path(out) / "experiment.json").exists() or any(Path(out).glob("*/*/seed*"))
+
+
+def plan_jobs(plan: ExperimentPlan) -> list[Job]:
+    """One job per (seed, method), in that order; task-agnostic runs sit beside the
+    task-aware ones (``<method>-task-agnostic``), so a report shows both."""
+    jobs = []
+    for seed in plan.seeds:
+        for name in plan.methods:
+            label = f"{name}-task-agnostic" if plan.task_agnostic else name
+            jobs.append(Job(name, seed, run_dir(plan.out, plan.sequence.name, label, seed), _copy(plan.configs[name])))
+    return jobs
+
+
+def check_checkpoints(plan: ExperimentPlan, jobs: list[Job], dataset_ids: dict[str, str]) -> None:
+    """On --resume, every checkpoint that a job would continue from must load and belong to
+    this job's config (a corrupted or foreign one is a usage error, before any job starts)."""
+    from corl_bench import checkpoint as checkpoints
+
+    for job in jobs:
+        path = checkpoints.checkpoint_path(job.path)
+        if path.exists():
+            digest = checkpoints.config_digest(job.config, plan.sequence.name, job.seed, dataset_ids, plan.device,
+                                               plan.task_agnostic)
+            checkpoints.load_run_checkpoint(path, digest)
+
+
+def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False, on_task_end=None,
+            executor: Executor | None = None, force: bool = False) -> list[RunOutcome]:
     """Run every job; with ``resume``, finished jobs are kept and interrupted ones continue
-    from their last finished task."""
+    from their last finished task; with ``force``, the jobs' earlier results are replaced.
+    A failed job is recorded (its ``status.json``, and ``experiment.json``'s ``jobs``) and the
+    others go on. Every input is checked before the first file is written."""
+    executor = executor or InProcessExecutor()
+    check_output(plan.out, resume, force)
     first = next(iter(plan.configs.values()))["run"]
     sources = next(iter(plan.configs.values()))["data"]["sources"]
     dataset_ids = ensure_sequence_data(plan.sequence, first["quality"], first, progress, sources=sources)
-    datasets = load_datasets(plan.sequence, dataset_ids)
-    write_json(plan.out / "experiment.json", {
-        "sequence": plan.sequence.name, "methods": plan.methods, "seeds": plan.seeds,
-        "device": plan.device, "task_agnostic": plan.task_agnostic, "datasets": dataset_ids,
-    })
+    datasets = load_datasets(plan.sequence, dataset_ids)  # a corrupted or mismatched dataset stops here
+    if not isinstance(executor, InProcessExecutor):
+        datasets = None  # each worker loads its own
+    jobs = plan_jobs(plan)
+    if resume:
+        check_checkpoints(plan, jobs, dataset_ids)
     from corl_bench.pretraining import resolve_backbone
 
     for name, config in plan.configs.items():  # run pre-trains what it lacks
         resolve_backbone(name, config, plan.sequence, config["provenance"]["preset"], progress)
-    outcomes = []
-    for seed in plan.seeds:
-        for name in plan.methods:
-            # task-agnostic runs sit beside the task-aware ones, so a report shows both
-            label = f"{name}-task-agnostic" if plan.task_agnostic else name
-            path = run_dir(plan.out, plan.sequence.name, label, seed)
-            if resume and _finished(path):
-                outcomes.append(RunOutcome(name, seed, path, "finished", reason="kept (already finished)"))
-                continue
-            try:
-                outcome = run_method(name, plan.sequence, seed, _copy(plan.configs[name]), datasets, dataset_ids,
-                                     path, plan.device, plan.task_agnostic, progress, resume=resume,
-                                     on_task_end=on_task_end)
-            except UsageError:
-                raise
-            except Exception as err:  # one failing job never loses another job's results
-                reason = f"{type(err).__name__}: {err}"
-                write_json(path / "status.json", {"status": "failed", "reason": reason,
-                                                  "traceback": traceback.format_exc()})
-                outcome = RunOutcome(name, seed, path, "failed", reason=reason)
-            outcomes.append(outcome)
+    summary = {"sequence": plan.sequence.name, "methods": plan.methods, "seeds": plan.seeds, "device": plan.device,
+               "task_agnostic": plan.task_agnostic, "datasets": dataset_ids, "executor": executor.name}
+    write_json(plan.out / "experiment.json", summary)
+    kept, todo = {}, []
+    for index, job in enumerate(jobs):
+        if resume and _finished(job.path):
+            kept[index] = RunOutcome(job.method, job.seed, job.path, "finished", reason="kept (already finished)")
+        else:
+            if not resume and job.path.exists():  # --force: no stale checkpoint may survive
+                shutil.rmtree(job.path)
+            todo.append(index)
+    context = JobContext(plan.sequence.name, dataset_ids, plan.device, plan.task_agnostic, resume,
+                         progress and isinstance(executor, InProcessExecutor))
+    ran = executor.run([jobs[i] for i in todo], context, datasets, on_task_end)
+    outcomes = [kept[i] if i in kept else ran[todo.index(i)] for i in range(len(jobs))]
+    summary["jobs"] = [_job_summary(o) for o in outcomes]
+    summary["failed"] = sum(o.status != "finished" for o in outcomes)
+    write_json(plan.out / "experiment.json", summary)
     return outcomes
 
 
-def _finished(path: Path) -> bool:
-    import json
+def _job_summary(outcome: RunOutcome) -> dict:
+    entry = {"method": outcome.path.parent.name, "seed": outcome.seed, "status": outcome.status,
+             "path": str(outcome.path)}
+    if outcome.status != "finished":
+        entry.update(outcome.timings.get("failure", {"reason": outcome.reason}))
+    return entry
 
-    status = path / "status.json"
-    return status.exists() and json.loads(status.read_text()).get("status") == "finished"
+
+def failed_jobs(experiment: Path) -> list[dict]:
+    """Every job under an experiment whose ``status.json`` says failed (for reports)."""
+    failed = []
+    for status in sorted(Path(experiment).glob("*/*/seed*/status.json")):
+        record = _read_status(status.parent)
+        if record.get("status") == "failed":
+            run = status.parent
+            failed.append({"sequence": run.parent.parent.name, "method": run.parent.name,
+                           "seed": int(run.name.removeprefix("seed")),
+                           **{k: v for k, v in record.items() if k != "traceback"}})
+    return failed
+
+
+def describe_failure(entry: dict) -> str:
+    where = ""
+    if "task_index" in entry:
+        where = f" at task {entry['task_index']}"
+        if entry.get("task"):
+            where += f" ({entry['task']})"
+        if entry.get("step_in_task") is not None:
+            where += f" step {entry['step_in_task']}"
+    return f"{entry.get('reason', 'unknown reason')}{where}"
+
+
+def _read_status(path: Path) -> dict:
+    try:
+        return json.loads((path / "status.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _finished(path: Path) -> bool:
+    return _read_status(path).get("status") == "finished"
 
 
 def _copy(config: dict) -> dict:

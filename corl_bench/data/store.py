@@ -118,7 +118,7 @@ def verify(dataset: str) -> list[str]:
     if problems:
         return problems
     try:
-        loaded = load(dataset)
+        loaded = read_minari(dataset)  # checksums are checked above
     except Exception as err:  # a damaged HDF5 file raises many kinds of error
         return [f"cannot be read: {type(err).__name__}: {err}"]
     if loaded.size != sidecar["transitions"] or loaded.num_episodes != sidecar["episodes"]:
@@ -136,7 +136,24 @@ def load(dataset: str) -> OfflineDataset:
     check_dataset_read(dataset)
     if not exists(dataset):
         raise UsageError(f"no dataset '{dataset}' under {minari_root()}; build it with `corl-bench data build`")
-    return read_minari(dataset)
+    rebuild = "check it with `corl-bench data verify`, rebuild it with `corl-bench data build --force`"
+    sidecar = info(dataset)
+    data_dir = dataset_path(dataset) / "data"
+    for name in CHECKSUMMED:  # a flipped byte reads fine and trains on garbage: check first
+        path = data_dir / name
+        if not path.exists() or _sha256(path) != sidecar.get("sha256", {}).get(name):
+            raise UsageError(f"dataset '{dataset}' is corrupted ({name} is missing or does not match its "
+                             f"recorded SHA-256); {rebuild}")
+    try:
+        data = read_minari(dataset)
+    except UsageError:
+        raise
+    except Exception as err:  # a damaged HDF5 file raises many kinds of error
+        raise UsageError(f"dataset '{dataset}' cannot be read ({type(err).__name__}); {rebuild}") from err
+    if data.size != sidecar.get("transitions") or data.num_episodes != sidecar.get("episodes"):
+        raise UsageError(f"dataset '{dataset}' holds {data.num_episodes} episodes / {data.size} transitions but its "
+                         f"metadata says {sidecar.get('episodes')} / {sidecar.get('transitions')}; {rebuild}")
+    return data
 
 
 def read_minari(dataset: str) -> OfflineDataset:

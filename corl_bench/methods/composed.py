@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from corl_bench.errors import NonFiniteLoss
 from corl_bench.methods.align import ALIGNMENTS
 from corl_bench.methods.base import Footprint, Method
 from corl_bench.methods.registry import learner_class, strategy_class
@@ -95,7 +96,7 @@ class ComposedMethod(Method):
         batch_size = int(self.learner_config.get("batch_size", 256))
         grad_clip = self.learner_config.get("grad_clip")
         total = 0.0
-        for _ in range(steps):
+        for step in range(steps):
             batch = self.strategy.batch(self._data, self.rng, batch_size)
             loss = learner.loss(batch) + self.strategy.penalty(learner)
             self.optimizer.zero_grad(set_to_none=True)
@@ -109,7 +110,7 @@ class ComposedMethod(Method):
             self.strategy.after_step(learner)
             total += float(loss.detach())
             if not np.isfinite(total):
-                raise FloatingPointError(f"loss became {total} while training {self._task.name}")
+                raise NonFiniteLoss(f"loss became {total} while training {self._task.name}", step=step + 1)
         return {"loss": total / max(steps, 1)}
 
     def end_task(self) -> None:

@@ -10,7 +10,6 @@ point during the task's phase).
 
 from __future__ import annotations
 
-import io
 import os
 import platform
 import resource
@@ -24,16 +23,16 @@ import torch
 from tqdm import tqdm
 
 from corl_bench import __version__
+from corl_bench import checkpoint as checkpoints
 from corl_bench.data.dataset import OfflineDataset
 from corl_bench.data.sources import load_source
-from corl_bench.errors import UsageError
+from corl_bench.errors import NonFiniteLoss, UsageError
 from corl_bench.methods.base import Method
 from corl_bench.methods.registry import create_method
 from corl_bench.paths import PROJECT_ROOT
 from corl_bench.protocol.evaluator import Evaluator
 from corl_bench.protocol.guard import TaskData, guarded
 from corl_bench.results import (
-    atomic_write_bytes,
     atomic_write_text,
     curves_to_csv,
     matrix_to_csv,
@@ -123,7 +122,8 @@ def run_method(
     on_task_end=None,
 ) -> RunOutcome:
     out_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint = _read_checkpoint(out_dir) if resume else None
+    digest = checkpoints.config_digest(config, sequence.name, seed, dataset_ids, device, task_agnostic)
+    checkpoint = _read_checkpoint(out_dir, digest) if resume else None
     if checkpoint is None and (out_dir / "log.txt").exists():
         (out_dir / "log.txt").unlink()
     log = RunLog(out_dir / "log.txt", append=checkpoint is not None)
@@ -174,10 +174,12 @@ def run_method(
         log(f"resumed after task {checkpoint['task_index']}")
     bar = tqdm(total=count * int(run["steps_per_task"]), initial=first * int(run["steps_per_task"]),
                desc=f"{method_name} seed{seed}", unit="step", disable=not progress, leave=False)
+    where = {"task_index": first, "step_in_task": 0}  # where a failure happened, for its status
     try:
         for i, task in enumerate(sequence.tasks):
             if i < first:
                 continue
+            where.update(task_index=i, task=task.name, step_in_task=0)
             started = time.perf_counter()
             handle = _open_handle(method, sequence, i, datasets)
             allowed = set(dataset_ids.values()) if method.needs_all_data else {dataset_ids[task.name]}
@@ -190,7 +192,12 @@ def run_method(
                 while done < steps:
                     todo = min(chunk, steps - done)
                     tick = time.perf_counter()
+                    where["step_in_task"] = done
                     losses = method.train_steps(todo)
+                    diverged = {k: v for k, v in losses.items() if not np.isfinite(v)}
+                    if diverged:
+                        raise NonFiniteLoss(f"non-finite training loss {diverged} on task {i} ({task.name}) "
+                                            f"in steps {done + 1}-{done + todo}", step=todo)
                     train_seconds += time.perf_counter() - tick
                     done += todo
                     global_step += todo
@@ -206,10 +213,15 @@ def run_method(
             wall_per_task.append(round(time.perf_counter() - started, 3))
             _checkpoint(out_dir, method, i, {"last": last, "best": best, "curves": curves,
                                              "wall_per_task": wall_per_task, "train_seconds": train_seconds,
-                                             "global_step": global_step})
+                                             "global_step": global_step}, digest)
             if on_task_end is not None:  # e.g. a tuning trial's pruner
                 on_task_end(i, last)
             log(f"task {i} {task.name}: done in {wall_per_task[-1]:.1f}s")
+    except Exception as err:
+        if isinstance(err, NonFiniteLoss) and err.step is not None:  # the update that diverged
+            where["step_in_task"] += err.step
+        err.corl_where = dict(where)  # read by the experiment's failure record
+        raise
     finally:
         bar.close()
         evaluator.close()
@@ -240,20 +252,19 @@ def _open_handle(method: Method, sequence: SequenceSpec, phase: int, datasets) -
     return TaskData([task], [datasets[task.name]], phase)
 
 
-def _checkpoint(out_dir: Path, method: Method, task_index: int, progress_state: dict) -> None:
+def _checkpoint(out_dir: Path, method: Method, task_index: int, progress_state: dict, digest: str) -> None:
     """Everything a resume needs after the last finished task: the method, the results so
     far and every random generator, written atomically (a kill leaves the previous one)."""
-    buffer = io.BytesIO()
-    torch.save({"task_index": task_index, "method": method.state_dict(), "progress": progress_state,
-                "rng": _rng_state()}, buffer)
-    atomic_write_bytes(out_dir / "checkpoints" / "last.pt", buffer.getvalue())
+    checkpoints.save(checkpoints.checkpoint_path(out_dir), {
+        "task_index": task_index, "method": method.state_dict(), "progress": progress_state,
+        "rng": _rng_state(), "config_digest": digest})
 
 
-def _read_checkpoint(out_dir: Path) -> dict | None:
-    path = out_dir / "checkpoints" / "last.pt"
+def _read_checkpoint(out_dir: Path, digest: str) -> dict | None:
+    path = checkpoints.checkpoint_path(out_dir)
     if not path.exists():
         return None
-    return torch.load(path, map_location="cpu", weights_only=False)
+    return checkpoints.load_run_checkpoint(path, digest)
 
 
 def _rng_state() -> dict:
