@@ -1,4 +1,4 @@
-"""Checkpoint files that load with ``torch.load(weights_only=True)``.
+"""Checkpoint files that load with ``torch.load(weights_only=True)``, checksummed.
 
 A method's state mixes tensors with numpy arrays, numpy scalars and generator states
 (dicts of big Python ints). ``weights_only`` loading refuses numpy objects, so before
@@ -13,6 +13,7 @@ A checkpoint that cannot be read back (truncated, corrupted, not ours) is a
 
 from __future__ import annotations
 
+import hashlib
 import io
 from pathlib import Path
 
@@ -77,10 +78,21 @@ def decode(value):
     return value
 
 
-def to_bytes(state: dict) -> bytes:
+FORMAT = "corl-bench-checkpoint-1"
+
+
+def _torch_bytes(value) -> bytes:
     buffer = io.BytesIO()
-    torch.save(encode(state), buffer)
+    torch.save(value, buffer)
     return buffer.getvalue()
+
+
+def to_bytes(state: dict) -> bytes:
+    """The encoded state, saved by torch, inside an envelope with its SHA-256: torch's zip
+    format loads a flipped byte in a tensor's data without a word (measured), the digest
+    does not."""
+    payload = _torch_bytes(encode(state))
+    return _torch_bytes({"format": FORMAT, "sha256": hashlib.sha256(payload).hexdigest(), "payload": payload})
 
 
 def save(path: Path, state: dict) -> None:
@@ -91,12 +103,18 @@ def save(path: Path, state: dict) -> None:
 def load(path: Path, required: tuple[str, ...] = ()) -> dict:
     """A checkpoint written by :func:`save`, loaded with ``weights_only=True``."""
     path = Path(path)
+    advice = "delete it or rerun with --force to start the job over"
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        envelope = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(envelope, dict) or envelope.get("format") != FORMAT:
+            raise ValueError(f"not a {FORMAT} file")
+        if hashlib.sha256(envelope["payload"]).hexdigest() != envelope["sha256"]:
+            raise ValueError("its content does not match its SHA-256")
+        state = torch.load(io.BytesIO(envelope["payload"]), map_location="cpu", weights_only=True)
     except Exception as err:  # truncated zip, flipped bytes, a foreign pickle: all unreadable
         detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CorruptCheckpoint(f"checkpoint {path} cannot be read ({type(err).__name__}: {detail[:120]}); "
-                                "delete it or rerun with --force to start the job over") from err
+                                f"{advice}") from err
     if not isinstance(state, dict) or any(key not in state for key in required):
         missing = [key for key in required if not isinstance(state, dict) or key not in state]
         raise CorruptCheckpoint(f"checkpoint {path} lacks {', '.join(missing)}; "
@@ -115,7 +133,6 @@ def checkpoint_path(run_dir: Path) -> Path:
 def config_digest(config: dict, sequence: str, seed: int, dataset_ids: dict, device: str,
                   task_agnostic: bool) -> str:
     """What a job's results depend on; a resume continues only a checkpoint with the same."""
-    import hashlib
     import json
 
     payload = {"config": config, "sequence": sequence, "seed": seed, "datasets": dataset_ids,

@@ -14,7 +14,9 @@
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import re
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +69,47 @@ def storage_for(url: str | None, study: str):
     raise UsageError(f"unknown storage '{url}'; use a journal (default) or an RDB URL (sqlite:///..., postgresql://...)")
 
 
+def check_resumable(storage, study_name: str, budget: dict, where: str) -> None:
+    """A study resumed (e.g. after its process was killed) must go on with the budget it
+    began with, or its trials would not compare."""
+    try:
+        before = storage.get_study_user_attrs(storage.get_study_id_from_name(study_name)).get("budget")
+    except KeyError:  # a new study
+        return
+    if before:
+        differs = [key for key in ("preset", "sequence", "tuning_seeds", "fixed", "forgetting_penalty")
+                   if before.get(key) != budget[key]]
+        if differs:
+            shown = ", ".join(f"{key} {before.get(key)!r} (now {budget[key]!r})" for key in differs)
+            raise UsageError(f"study '{study_name}' in {where} was begun with {shown}; resume it with the "
+                             "same options or name another --study")
+
+
+def fail_dead_trials(study) -> None:
+    """Trials left ``RUNNING`` by a process of this host that no longer exists (killed) are
+    marked failed and left out of the budget (RDB storages also do this by heartbeat)."""
+    import optuna
+
+    host = socket.gethostname()
+    for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        worker = trial.user_attrs.get("worker") or {}
+        if worker.get("host") == host and not _alive(int(worker.get("pid", -1))):
+            study._storage.set_trial_user_attr(trial._trial_id, "interrupted", True)  # not part of the budget
+            study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", seed: int = 0,
          storage: str | None = None, study_name: str | None = None, tuning_seeds: int = 1,
          forgetting_penalty: float = 0.0, progress: bool = False, out: Path | None = None,
@@ -81,17 +124,21 @@ def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", se
         raise UsageError(f"method '{method}' has no search_space in its card (references are not tuned)")
     study_name = study_name or f"{method}-{sequence_name}-{preset}-s{seed}"
     backend, where = storage_for(storage, study_name)
+    seeds = [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)]
+    budget = {"trials": trials, "preset": preset, "tuning_seeds": seeds, "fixed": fixed or [],
+              "forgetting_penalty": forgetting_penalty, "sequence": sequence_name}
+    check_resumable(backend, study_name, budget, where)
     study = optuna.create_study(
         study_name=study_name, storage=backend, direction="maximize", load_if_exists=True,
         sampler=optuna.samplers.TPESampler(seed=seed),
         pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0),
     )
-    seeds = [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)]
-    study.set_user_attr("budget", {"trials": trials, "preset": preset, "tuning_seeds": seeds, "fixed": fixed or [],
-                                   "forgetting_penalty": forgetting_penalty, "sequence": sequence_name})
+    fail_dead_trials(study)
+    study.set_user_attr("budget", budget)
     root = Path(out) if out else DEFAULT_STORAGE_DIR / study_name
 
     def objective(trial):
+        trial.set_user_attr("worker", {"host": socket.gethostname(), "pid": os.getpid()})
         assignments = list(fixed or []) + suggest(trial, space)
         plan = plan_experiment([method], sequence_name, seeds, preset, assignments,
                                root / f"trial{trial.number}", "cpu")
@@ -115,7 +162,8 @@ def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", se
             values.append(value)
         return float(np.mean(values))
 
-    remaining = max(0, trials - len([t for t in study.trials if t.state.is_finished()]))
+    done = [t for t in study.trials if t.state.is_finished() and not t.user_attrs.get("interrupted")]
+    remaining = max(0, trials - len(done))
     study.optimize(objective, n_trials=remaining)
     return study, where
 

@@ -18,8 +18,8 @@ def _run(out, methods, *extra, wait=True):
     command = [sys.executable, "-m", "corl_bench.cli", "run", "--methods", methods, "--out", str(out), *ARGS, *extra]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=os.environ.copy())
     if wait:
-        process.communicate(timeout=300)
-        assert process.returncode == 0
+        _, stderr = process.communicate(timeout=300)
+        assert process.returncode == 0, stderr.decode()
     return process
 
 

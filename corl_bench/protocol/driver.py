@@ -133,7 +133,7 @@ def run_method(
     write_yaml(out_dir / "config.yaml", {**config, "sequence": sequence.name, "seed": seed,
                                          "task_agnostic": task_agnostic, "datasets": dataset_ids})
     write_json(out_dir / "env.json", environment_record(device))
-    write_json(out_dir / "status.json", {"status": "running"})
+    write_json(out_dir / "status.json", {"status": "running", "pid": os.getpid(), "host": platform.node()})
 
     method = create_method(config, sequence, seed, device)
     if task_agnostic and method.needs_task_id:
