@@ -43,7 +43,7 @@ def encode(value, path: str = "state"):
         data = np.ascontiguousarray(value)
         raw = torch.frombuffer(bytearray(data.tobytes()), dtype=torch.uint8) if data.nbytes else \
             torch.zeros(0, dtype=torch.uint8)
-        return {_ARRAY: raw, "dtype": data.dtype.str, "shape": list(data.shape)}
+        return {_ARRAY: raw, "dtype": data.dtype.str, "shape": list(value.shape)}  # ascontiguousarray makes 0-d 1-d
     if isinstance(value, np.generic):
         return {_SCALAR: encode(np.asarray(value), path)}
     if isinstance(value, dict):
@@ -65,7 +65,7 @@ def decode(value):
     if isinstance(value, dict):
         if _ARRAY in value:
             raw = value[_ARRAY].numpy().tobytes()
-            return np.frombuffer(raw, dtype=np.dtype(value["dtype"])).reshape(value["shape"]).copy()
+            return np.frombuffer(raw, dtype=np.dtype(value["dtype"])).reshape(tuple(value["shape"])).copy()
         if _SCALAR in value:
             return decode(value[_SCALAR])[()]
         if _SET in value:
