@@ -141,8 +141,23 @@ def worker_threads() -> int:
     return max(1, int(os.environ.get("CORL_BENCH_THREADS", "1")))
 
 
-def _worker_main(job: Job, context: JobContext, threads: int, connection) -> None:
+def _exit_with(parent: int) -> None:
+    """A worker whose command was killed (``kill -9`` leaves its children running) stops
+    too, so that a ``--resume`` never races an orphan writing the same files."""
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(70)
+
+    threading.Thread(target=watch, name="corl-bench-parent-watch", daemon=True).start()
+
+
+def _worker_main(job: Job, context: JobContext, threads: int, connection, parent: int) -> None:
     """Entry point of a spawned job process: run the job, send its outcome back."""
+    _exit_with(parent)
     os.environ["CORL_BENCH_THREADS"] = str(threads)
     import torch
 
@@ -193,7 +208,7 @@ class ProcessExecutor(Executor):
                 while pending and len(running) < self.workers:
                     index = pending.pop(0)
                     receiver, sender = spawn.Pipe(duplex=False)
-                    process = spawn.Process(target=_worker_main, args=(jobs[index], context, threads, sender),
+                    process = spawn.Process(target=_worker_main, args=(jobs[index], context, threads, sender, os.getpid()),
                                             name=f"corl-bench-{jobs[index].method}-seed{jobs[index].seed}")
                     process.start()
                     sender.close()  # the child holds the only writing end: EOF when it dies

@@ -85,6 +85,41 @@ def test_a_killed_worker_fails_its_job_only_and_resume_reruns_it(tmp_path, seque
         assert (_run(out, "finetune", 1) / name).read_bytes() == (_run(sequential, "finetune", 1) / name).read_bytes()
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as handle:  # a zombie is dead too
+        return handle.read().split()[2] != "Z"
+
+
+@pytest.mark.subprocess
+def test_killing_the_command_stops_its_workers_and_resume_finishes_the_same(tmp_path, sequential):
+    out = tmp_path / "orphans"
+    process = _cli("--methods", "finetune", "--seeds", "0,1", "--out", str(out), "--jobs", "2", wait=False)
+    statuses = [_run(out, "finetune", seed) / "status.json" for seed in (0, 1)]
+    deadline = time.time() + 300
+    pids: list = []
+    while len(pids) < 2 and time.time() < deadline and process.poll() is None:
+        pids = [json.loads(p.read_text()).get("pid") for p in statuses if p.exists()]
+        pids = [pid for pid in pids if pid]
+        time.sleep(0.01)
+    assert len(pids) == 2, "the two jobs never ran at once"
+    process.send_signal(signal.SIGKILL)  # the command itself: its workers must not live on
+    process.wait(timeout=30)
+    deadline = time.time() + 30
+    while any(_alive(pid) for pid in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(pid) for pid in pids), "a worker outlived its command"
+    again = _cli("--methods", "finetune", "--seeds", "0,1", "--out", str(out), "--jobs", "2", "--resume")
+    assert again.returncode == 0, again.stderr_text
+    for seed in (0, 1):
+        for name in FILES:
+            assert (_run(out, "finetune", seed) / name).read_bytes() == \
+                (_run(sequential, "finetune", seed) / name).read_bytes()
+
+
 def test_a_diverging_and_a_raising_job_fail_alone_with_their_reason_and_step(tmp_path, cw3_smoke_data, capsys):
     from corl_bench.experiment import execute, plan_experiment
 
