@@ -40,3 +40,39 @@ def test_resume_after_sigkill_matches_an_uninterrupted_run(tmp_path, cw3_smoke_d
     assert (run / "matrix.csv").read_bytes() == (whole / "matrix.csv").read_bytes()
     assert (run / "curves.csv").read_bytes() == (whole / "curves.csv").read_bytes()
     assert "resumed after task" in (run / "log.txt").read_text()
+
+
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory, cw3_smoke_data):
+    from corl_bench.cli import main
+
+    out = tmp_path_factory.mktemp("whole") / "exp"
+    assert main(["run", "--methods", "finetune", "--seq", "cw3", "--preset", "smoke", "--seeds", "0", "--out",
+                 str(out), "--no-progress", "--device", "cpu"]) == 0
+    return out
+
+
+@pytest.mark.parametrize("moment", ["before-the-first-checkpoint", "after-the-last-checkpoint"])
+def test_resume_after_a_kill_at_either_end_matches(tmp_path, whole, moment):
+    """The two moments a mid-run kill does not reach: nothing to continue (the job starts
+    over), and every task done but the final files not written (they are written from the
+    checkpoint)."""
+    import json
+    import shutil
+
+    from corl_bench.cli import main
+
+    out = tmp_path / "exp"
+    shutil.copytree(whole, out)
+    run = out / "cw3" / "finetune" / "seed0"
+    for name in ("matrix.csv", "curves.csv", "compute.json"):
+        (run / name).unlink()
+    (run / "status.json").write_text(json.dumps({"status": "running"}))
+    if moment == "before-the-first-checkpoint":
+        shutil.rmtree(run / "checkpoints")
+        (run / "log.txt").write_text("task 0 hammer-v3: begin (800 transitions)\n")
+    assert main(["run", "--methods", "finetune", "--seq", "cw3", "--preset", "smoke", "--seeds", "0", "--out",
+                 str(out), "--no-progress", "--device", "cpu", "--resume"]) == 0
+    for name in ("matrix.csv", "curves.csv"):
+        assert (run / name).read_bytes() == (whole / "cw3" / "finetune" / "seed0" / name).read_bytes()
+    assert json.loads((run / "status.json").read_text())["status"] == "finished"
