@@ -116,9 +116,26 @@ def fail_stale_trials(study) -> list[int]:
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         worker = trial.user_attrs.get("worker") or {}
         if worker.get("host") == host and not _alive(worker):
+            study._storage.set_trial_user_attr(trial._trial_id, "interrupted", True)
             study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
             failed.append(trial.number)
     return failed
+
+
+def check_resumable(storage, study_name: str, budget: dict, where: str) -> None:
+    """A study resumed (e.g. after its process was killed) must go on with the budget it
+    began with, or its trials would not compare."""
+    try:
+        before = storage.get_study_user_attrs(storage.get_study_id_from_name(study_name)).get("budget")
+    except KeyError:  # a new study
+        return
+    if before:
+        differs = [key for key in ("preset", "sequence", "tuning_seeds", "fixed", "forgetting_penalty")
+                   if before.get(key) != budget[key]]
+        if differs:
+            shown = ", ".join(f"{key} {before.get(key)!r} (now {budget[key]!r})" for key in differs)
+            raise UsageError(f"study '{study_name}' in {where} was begun with {shown}; resume it with the "
+                             "same options or name another --study")
 
 
 def _study_name(method: str, sequence_name: str, preset: str, seed: int) -> str:
@@ -215,9 +232,12 @@ def tune(method: str, sequence_name: str, trials: int, preset: str = "smoke", se
         raise UsageError("sqlite is for one process; with --workers use the default journal or a PostgreSQL URL")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study_name = study_name or _study_name(method, sequence_name, preset, seed)
+    seeds = [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)]
+    backend, where = storage_for(storage, study_name)
+    check_resumable(backend, study_name, {"preset": preset, "sequence": sequence_name, "tuning_seeds": seeds,
+                                          "fixed": fixed or [], "forgetting_penalty": forgetting_penalty}, where)
     study, where = _open_study(study_name, storage, seed)
     fail_stale_trials(study)
-    seeds = [TUNING_SEED_OFFSET + seed * 100 + k for k in range(tuning_seeds)]
     study.set_user_attr("budget", {"trials": trials, "preset": preset, "tuning_seeds": seeds, "fixed": fixed or [],
                                    "forgetting_penalty": forgetting_penalty, "sequence": sequence_name,
                                    "workers": workers, "sampler_seed": seed, "param_budget": param_budget})
