@@ -124,6 +124,25 @@ class Upsample1d(nn.Module):
         return self.conv(x)
 
 
+def drop_condition(
+    embedding: torch.Tensor,
+    dropout: float,
+    use_dropout: bool,
+    force_dropout: bool,
+    condition_mask: torch.Tensor | None,
+    generator: torch.Generator | None,
+) -> torch.Tensor:
+    """Classifier-free guidance's condition dropout on a condition embedding (B, E)."""
+    if condition_mask is not None:
+        return embedding * condition_mask.reshape(-1, 1).to(embedding.dtype)
+    if force_dropout:
+        return torch.zeros_like(embedding)
+    if use_dropout and dropout > 0:
+        draw = torch.rand((embedding.shape[0], 1), generator=generator, device=embedding.device)
+        return embedding * (draw >= dropout).to(embedding.dtype)
+    return embedding
+
+
 class TemporalUnet(nn.Module):
     """Epsilon network over state windows: (B, H, transition_dim) -> (B, H, transition_dim)."""
 
@@ -136,6 +155,8 @@ class TemporalUnet(nn.Module):
         kernel_size: int = 5,
         returns_condition: bool = True,
         condition_dropout: float = 0.25,
+        condition_dim: int = 1,
+        trajectory_time: bool = False,
     ):
         super().__init__()
         dim_mults = tuple(int(m) for m in dim_mults)
@@ -157,17 +178,24 @@ class TemporalUnet(nn.Module):
         self.transition_dim = transition_dim
         self.returns_condition = bool(returns_condition)
         self.condition_dropout = float(condition_dropout)
+        self.condition_dim = int(condition_dim)
+        self.trajectory_time = bool(trajectory_time)
 
         self.time_mlp = nn.Sequential(
             SinusoidalPosEmb(dim), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim)
         )
+        embed_dim = dim
         if self.returns_condition:
             self.returns_mlp = nn.Sequential(
-                nn.Linear(1, dim), nn.Mish(), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim)
+                nn.Linear(self.condition_dim, dim), nn.Mish(), nn.Linear(dim, dim * 4), nn.Mish(),
+                nn.Linear(dim * 4, dim)
             )
-            embed_dim = 2 * dim
-        else:
-            embed_dim = dim
+            embed_dim += dim
+        if self.trajectory_time:  # t-DGR: the window's start step within its episode, embedded like the diffusion step
+            self.trajectory_time_mlp = nn.Sequential(
+                SinusoidalPosEmb(dim), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim)
+            )
+            embed_dim += dim
 
         dims = [transition_dim, *widths]
         in_out = list(zip(dims[:-1], dims[1:]))
@@ -205,26 +233,28 @@ class TemporalUnet(nn.Module):
         condition_mask: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
-        """x: (B, H, D); time: (B,) diffusion steps; returns: (B, 1).
+        """x: (B, H, D); time: (B,) diffusion steps; returns: (B, condition_dim) the condition
+        (the normalized return for the planner, a task one-hot for a generator), followed by
+        one column with the trajectory time when ``trajectory_time``.
 
-        The return embedding is multiplied by ``condition_mask`` (B, 1) when given (1 keeps,
+        The condition embedding is multiplied by ``condition_mask`` (B, 1) when given (1 keeps,
         0 drops; this overrides the two flags), else zeroed for every row with
         ``force_dropout``, else dropped per row with probability ``condition_dropout`` when
-        ``use_dropout`` (the Bernoulli draw uses ``generator``).
+        ``use_dropout`` (the Bernoulli draw uses ``generator``). The trajectory time is never dropped.
         """
         embedding = self.time_mlp(time)
-        if self.returns_condition:
+        parts = [embedding]
+        if self.returns_condition or self.trajectory_time:
             if returns is None:
-                raise ValueError("this U-Net is return-conditioned: pass returns (B, 1)")
-            returns_embedding = self.returns_mlp(returns.reshape(-1, 1).to(embedding.dtype))
-            if condition_mask is not None:
-                returns_embedding = returns_embedding * condition_mask.reshape(-1, 1).to(embedding.dtype)
-            elif force_dropout:
-                returns_embedding = torch.zeros_like(returns_embedding)
-            elif use_dropout and self.condition_dropout > 0:
-                draw = torch.rand((x.shape[0], 1), generator=generator, device=x.device)
-                returns_embedding = returns_embedding * (draw >= self.condition_dropout).to(embedding.dtype)
-            embedding = torch.cat([embedding, returns_embedding], dim=-1)
+                raise ValueError("this U-Net is conditioned: pass its condition (B, condition_dim)")
+            condition = returns.reshape(x.shape[0], -1).to(embedding.dtype)
+        if self.returns_condition:
+            parts.append(drop_condition(
+                self.returns_mlp(condition[:, : self.condition_dim]), self.condition_dropout, use_dropout,
+                force_dropout, condition_mask, generator))
+        if self.trajectory_time:
+            parts.append(self.trajectory_time_mlp(condition[:, -1]))
+        embedding = torch.cat(parts, dim=-1)
 
         h = x.transpose(1, 2)
         skips = []
@@ -237,6 +267,82 @@ class TemporalUnet(nn.Module):
             h = torch.cat([h, skips.pop()], dim=1)
             h = upsample(block2(block1(h, embedding), embedding))
         return self.final_conv(h).transpose(1, 2)
+
+
+class _ResidualMlpBlock(nn.Module):
+    """CuGRO's residual block: Linear -> SiLU, plus the step and condition embeddings, then
+    Linear -> SiLU, plus a (projected) skip of the input."""
+
+    def __init__(self, in_features: int, out_features: int, embed_dim: int):
+        super().__init__()
+        self.dense1 = nn.Sequential(nn.Linear(in_features, out_features), nn.SiLU())
+        self.dense2 = nn.Sequential(nn.Linear(out_features, out_features), nn.SiLU())
+        self.time_mlp = nn.Sequential(nn.SiLU(), nn.Linear(embed_dim, out_features))
+        self.condition_mlp = nn.Sequential(nn.SiLU(), nn.Linear(embed_dim, out_features))
+        self.skip = nn.Linear(in_features, out_features) if in_features != out_features else nn.Identity()
+
+    def forward(self, x, time_embedding, condition_embedding):
+        h = self.dense1(x) + self.time_mlp(time_embedding) + self.condition_mlp(condition_embedding)
+        return self.dense2(h) + self.skip(x)
+
+
+class MlpDenoiser(nn.Module):
+    """Epsilon network over single vectors, (B, 1, D) -> (B, 1, D), given a condition (B, C).
+
+    CuGRO's ScoreNet / GenerateNet layout (github NJU-RL/CuGRO, diffusion_SDE/model.py):
+    residual MLP blocks of widths ``hidden`` going down (512, 256, 128), a middle block,
+    the same widths going up with skip connections, a linear output; the diffusion step and
+    the condition (a task one-hot for the state generator, the state for the behavior
+    generator) are embedded and added inside every block. Same call signature as
+    ``TemporalUnet``, so ``GaussianDiffusion`` drives either (with horizon 1).
+    """
+
+    returns_condition = True  # always conditioned
+    trajectory_time = False
+
+    def __init__(self, transition_dim: int, condition_dim: int, hidden=(512, 256, 128), embed_dim: int = 128,
+                 condition_dropout: float = 0.0):
+        super().__init__()
+        hidden = [int(h) for h in hidden]
+        if not hidden:
+            raise ValueError("MlpDenoiser needs at least one hidden width")
+        self.transition_dim = int(transition_dim)
+        self.condition_dim = int(condition_dim)
+        self.condition_dropout = float(condition_dropout)
+        half = max(embed_dim // 2, 4)
+        self.time_mlp = nn.Sequential(SinusoidalPosEmb(half), nn.Linear(half, embed_dim), nn.SiLU(),
+                                      nn.Linear(embed_dim, embed_dim))
+        self.condition_embed = nn.Sequential(nn.Linear(self.condition_dim, embed_dim), nn.SiLU(),
+                                             nn.Linear(embed_dim, embed_dim))
+        widths = [self.transition_dim, *hidden]
+        self.downs = nn.ModuleList(_ResidualMlpBlock(a, b, embed_dim) for a, b in zip(widths[:-1], widths[1:]))
+        self.middle = _ResidualMlpBlock(hidden[-1], hidden[-1], embed_dim)
+        ups = []
+        width = hidden[-1]
+        for skip_width, out_width in zip(reversed(hidden), list(reversed(hidden[:-1]))):
+            ups.append(_ResidualMlpBlock(width + skip_width, out_width, embed_dim))
+            width = out_width
+        self.ups = nn.ModuleList(ups)
+        self.out = nn.Linear(width + hidden[0], self.transition_dim)
+
+    def forward(self, x, time, returns=None, use_dropout: bool = True, force_dropout: bool = False,
+                condition_mask=None, generator=None):
+        if returns is None:
+            raise ValueError("MlpDenoiser is conditioned: pass its condition (B, condition_dim)")
+        batch = x.shape[0]
+        h = x.reshape(batch, self.transition_dim)
+        t = self.time_mlp(time)
+        c = drop_condition(self.condition_embed(returns.reshape(batch, -1).to(h.dtype)), self.condition_dropout,
+                           use_dropout, force_dropout, condition_mask, generator)
+        skips = []
+        for block in self.downs:
+            h = block(h, t, c)
+            skips.append(h)
+        h = self.middle(h, t, c)
+        for block in self.ups:
+            h = block(torch.cat([h, skips.pop()], dim=-1), t, c)
+        h = self.out(torch.cat([h, skips.pop()], dim=-1))
+        return h.reshape(batch, 1, self.transition_dim)
 
 
 # --------------------------------------------------------------------------------------
@@ -252,12 +358,15 @@ def cosine_beta_schedule(steps: int, s: float = 0.008) -> torch.Tensor:
 
 
 class GaussianDiffusion(nn.Module):
-    """Schedule, training loss and samplers for an epsilon network over state windows.
+    """Schedule, training loss and samplers for an epsilon network over windows (B, H, D).
 
     ``model`` is the default network for ``loss`` and the samplers (each also takes a
     ``model=`` override, e.g. the EMA copy). With ``own_model=False`` the model is only
     referenced, not registered as a submodule (the learner registers it itself, so its
-    parameters are not listed twice).
+    parameters are not listed twice). ``inpaint_first`` (the planner) imposes the current
+    state on x[:, 0] and leaves it out of the loss; without it (generators) every step of
+    the window is generated from noise. ``loss_type`` is ``l2`` (Decision Diffuser) or
+    ``l1`` (t-DGR).
     """
 
     def __init__(
@@ -268,10 +377,16 @@ class GaussianDiffusion(nn.Module):
         clip_denoised: bool = True,
         model: nn.Module | None = None,
         own_model: bool = True,
+        inpaint_first: bool = True,
+        loss_type: str = "l2",
     ):
         super().__init__()
         if n_timesteps < 1:
             raise ValueError("n_timesteps must be >= 1")
+        if loss_type not in ("l1", "l2"):
+            raise ValueError(f"loss_type must be l1 or l2, not {loss_type}")
+        self.inpaint_first = bool(inpaint_first)
+        self.loss_type = loss_type
         self.horizon = int(horizon)
         self.observation_dim = int(observation_dim)
         self.n_timesteps = int(n_timesteps)
@@ -303,7 +418,8 @@ class GaussianDiffusion(nn.Module):
             self.register_buffer(name, value.to(torch.float32))
         # Decision Diffuser's state loss weights: 0 on the inpainted first state
         weights = torch.ones(self.horizon, self.observation_dim)
-        weights[0] = 0.0
+        if self.inpaint_first:
+            weights[0] = 0.0
         self.register_buffer("loss_weights", weights)
 
     # helpers -------------------------------------------------------------------------
@@ -329,9 +445,11 @@ class GaussianDiffusion(nn.Module):
         """eps_uncond + w (eps_cond - eps_uncond), both halves from one batched call."""
         model = self._model(model)
         if not getattr(model, "returns_condition", False):
-            return model(x, t, use_dropout=False)
+            return model(x, t, returns, use_dropout=False)
         if returns is None:
             raise ValueError("a return-conditioned model needs returns (B, 1) to sample")
+        if guidance_scale == 1.0:  # eps_u + 1 (eps_c - eps_u) = eps_c: one call, no unconditional half
+            return model(x, t, returns, use_dropout=False)
         batch = x.shape[0]
         keep = torch.cat([
             torch.ones(batch, 1, device=x.device, dtype=x.dtype),
@@ -346,11 +464,24 @@ class GaussianDiffusion(nn.Module):
     def _noise(self, shape, reference: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         return torch.randn(shape, generator=generator, device=reference.device, dtype=reference.dtype)
 
-    def _start(self, first_state: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        batch, dim = first_state.shape
-        x = self._noise((batch, self.horizon, dim), first_state, generator)
-        x[:, 0] = first_state
+    def _start(self, first_state: torch.Tensor | None, generator: torch.Generator | None,
+               batch_size: int | None) -> torch.Tensor:
+        """Initial noise; with inpainting, x[:, 0] = first_state. Without a first state
+        (a generator), ``batch_size`` windows of pure noise."""
+        if first_state is None:
+            if self.inpaint_first:
+                raise ValueError("this diffusion inpaints the first state: pass first_state")
+            if batch_size is None:
+                raise ValueError("pass batch_size to sample without a first state")
+            return self._noise((int(batch_size), self.horizon, self.observation_dim), self.betas, generator)
+        x = self._noise((first_state.shape[0], self.horizon, first_state.shape[-1]), first_state, generator)
+        if self.inpaint_first:
+            x[:, 0] = first_state
         return x
+
+    def _impose(self, x: torch.Tensor, first_state: torch.Tensor | None) -> None:
+        if self.inpaint_first and first_state is not None:
+            x[:, 0] = first_state
 
     def _x0(self, x: torch.Tensor, t: int, eps: torch.Tensor) -> torch.Tensor:
         x0 = self.sqrt_recip_alphas_cumprod[t] * x - self.sqrt_recipm1_alphas_cumprod[t] * eps
@@ -370,14 +501,16 @@ class GaussianDiffusion(nn.Module):
         t = torch.randint(0, self.n_timesteps, (batch,), generator=generator, device=x0.device)
         noise = self._noise(x0.shape, x0, generator)
         x_noisy = self.q_sample(x0, t, noise)
-        x_noisy = torch.cat([x0[:, :1], x_noisy[:, 1:]], dim=1)  # inpaint the current state
+        if self.inpaint_first:
+            x_noisy = torch.cat([x0[:, :1], x_noisy[:, 1:]], dim=1)  # inpaint the current state
         if getattr(model, "returns_condition", False):
             p = float(getattr(model, "condition_dropout", 0.0))
             keep = (torch.rand((batch, 1), generator=generator, device=x0.device) >= p).to(x0.dtype)
             eps = model(x_noisy, t, returns, condition_mask=keep)
         else:
-            eps = model(x_noisy, t)
-        return (((eps - noise) ** 2) * self.loss_weights).mean()
+            eps = model(x_noisy, t, returns)
+        error = (eps - noise).abs() if self.loss_type == "l1" else (eps - noise) ** 2
+        return (error * self.loss_weights).mean()
 
     # sampling --------------------------------------------------------------------------
     @torch.no_grad()
@@ -390,16 +523,18 @@ class GaussianDiffusion(nn.Module):
         generator: torch.Generator | None = None,
         model: nn.Module | None = None,
         eta: float = 0.0,
+        batch_size: int | None = None,
     ) -> torch.Tensor:
         """DDIM over steps K-r, ..., 2s, s, 0 (r = K mod s, every ``stride``-th step),
         inpainting x[:, 0] = first_state on the noise and after every step; eta = 0 is
-        deterministic given the initial noise. Returns (B, H, D)."""
+        deterministic given the initial noise. Returns (B, H, D). A generator passes
+        ``first_state=None`` and ``batch_size``."""
         model = self._model(model)
         stride = int(stride)
         if stride < 1:
             raise ValueError("stride must be >= 1")
         steps = list(range(0, self.n_timesteps, stride))
-        x = self._start(first_state, generator)
+        x = self._start(first_state, generator, batch_size)
         one = torch.ones((), device=x.device, dtype=x.dtype)
         t_batch = torch.empty(x.shape[0], device=x.device, dtype=torch.long)
         for index in reversed(range(len(steps))):
@@ -415,7 +550,7 @@ class GaussianDiffusion(nn.Module):
             x = alpha_prev.sqrt() * x0 + (1 - alpha_prev - sigma**2).clamp_min(0).sqrt() * eps
             if eta > 0 and index > 0:
                 x = x + sigma * self._noise(x.shape, x, generator)
-            x[:, 0] = first_state
+            self._impose(x, first_state)
         return x
 
     @torch.no_grad()
@@ -426,11 +561,12 @@ class GaussianDiffusion(nn.Module):
         guidance_scale: float,
         generator: torch.Generator | None = None,
         model: nn.Module | None = None,
+        batch_size: int | None = None,
     ) -> torch.Tensor:
         """The full ancestral reverse process (all K steps, posterior variance, unit-scale
         noise), inpainting x[:, 0] = first_state on the noise and after every step."""
         model = self._model(model)
-        x = self._start(first_state, generator)
+        x = self._start(first_state, generator, batch_size)
         t_batch = torch.empty(x.shape[0], device=x.device, dtype=torch.long)
         for t in reversed(range(self.n_timesteps)):
             eps = self.guided_epsilon(x, t_batch.fill_(t), returns, guidance_scale, model)
@@ -439,8 +575,43 @@ class GaussianDiffusion(nn.Module):
             if t > 0:
                 std = (0.5 * self.posterior_log_variance_clipped[t]).exp()
                 x = x + std * self._noise(x.shape, x, generator)
-            x[:, 0] = first_state
+            self._impose(x, first_state)
         return x
+
+
+# --------------------------------------------------------------------------------------
+# EMA (the planner's U-Net and the generative-replay generators share it)
+# --------------------------------------------------------------------------------------
+def ema_pairs(online: nn.Module, ema: nn.Module):
+    """Matching (ema, online) parameter and buffer lists of two copies of one network."""
+    online_parameters, ema_parameters = dict(online.named_parameters()), dict(ema.named_parameters())
+    online_buffers, ema_buffers = dict(online.named_buffers()), dict(ema.named_buffers())
+    if online_parameters.keys() != ema_parameters.keys() or online_buffers.keys() != ema_buffers.keys():
+        raise RuntimeError("the online and EMA networks no longer have the same structure (parametrize both or neither)")
+    names, buffer_names = list(online_parameters), list(online_buffers)
+    return ([ema_parameters[n] for n in names], [online_parameters[n] for n in names],
+            [ema_buffers[n] for n in buffer_names], [online_buffers[n] for n in buffer_names])
+
+
+@torch.no_grad()
+def copy_to_ema(online: nn.Module, ema: nn.Module) -> None:
+    ema_parameters, online_parameters, ema_buffers, online_buffers = ema_pairs(online, ema)
+    torch._foreach_copy_(ema_parameters + ema_buffers, online_parameters + online_buffers)
+
+
+@torch.no_grad()
+def ema_step(online: nn.Module, ema: nn.Module, num_updates: int, start: int, every: int, decay: float) -> None:
+    """After update ``num_updates`` (counted from 1): EMA = online before ``start`` updates,
+    then EMA <- decay EMA + (1 - decay) online every ``every`` updates (buffers copied)."""
+    if num_updates < start:
+        copy_to_ema(online, ema)
+        return
+    if num_updates % every:
+        return
+    ema_parameters, online_parameters, ema_buffers, online_buffers = ema_pairs(online, ema)
+    torch._foreach_lerp_(ema_parameters, online_parameters, 1.0 - decay)
+    if ema_buffers:
+        torch._foreach_copy_(ema_buffers, online_buffers)
 
 
 # --------------------------------------------------------------------------------------
@@ -501,24 +672,8 @@ class DiffuserLearner(nn.Module):
         self.last_losses = {"diffusion": float(diffusion.detach()), "inverse_dynamics": float(inverse.detach())}
         return diffusion + inverse
 
-    def _ema_pairs(self):
-        online = dict(self.unet.named_parameters())
-        ema = dict(self.ema_unet.named_parameters())
-        online_buffers = dict(self.unet.named_buffers())
-        ema_buffers = dict(self.ema_unet.named_buffers())
-        if online.keys() != ema.keys() or online_buffers.keys() != ema_buffers.keys():
-            raise RuntimeError(
-                "unet and ema_unet no longer have the same structure (parametrize both or neither)"
-            )
-        names = list(online)
-        buffer_names = list(online_buffers)
-        return ([ema[n] for n in names], [online[n] for n in names],
-                [ema_buffers[n] for n in buffer_names], [online_buffers[n] for n in buffer_names])
-
-    @torch.no_grad()
     def reset_ema(self) -> None:
-        ema, online, ema_buffers, online_buffers = self._ema_pairs()
-        torch._foreach_copy_(ema + ema_buffers, online + online_buffers)
+        copy_to_ema(self.unet, self.ema_unet)
 
     def get_extra_state(self) -> dict:
         """The EMA schedule's counter travels with the state dict (a resumed run continues it)."""
@@ -532,15 +687,8 @@ class DiffuserLearner(nn.Module):
         """Call after every optimizer step: EMA = online before ``ema_start`` updates, then
         EMA <- decay EMA + (1 - decay) online every ``ema_every`` updates (buffers copied)."""
         self.num_updates += 1
-        if self.num_updates < int(self.config["ema_start"]):
-            self.reset_ema()
-            return
-        if self.num_updates % int(self.config["ema_every"]):
-            return
-        ema, online, ema_buffers, online_buffers = self._ema_pairs()
-        torch._foreach_lerp_(ema, online, 1.0 - float(self.config["ema_decay"]))
-        if ema_buffers:
-            torch._foreach_copy_(ema_buffers, online_buffers)
+        ema_step(self.unet, self.ema_unet, self.num_updates, int(self.config["ema_start"]),
+                 int(self.config["ema_every"]), float(self.config["ema_decay"]))
 
     # acting ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -567,6 +715,13 @@ class DiffuserLearner(nn.Module):
         window = self.plan(observations, generator=generator)
         pairs = torch.cat([observations, window[:, 1]], dim=-1)
         return self.inverse_dynamics(pairs).clamp(-1.0, 1.0)
+
+    @torch.no_grad()
+    def label_actions(self, observations: torch.Tensor, next_observations: torch.Tensor,
+                      task: torch.Tensor | None = None) -> torch.Tensor:
+        """Actions for given transitions (generative replay labels generated windows with the
+        previous learner): the inverse dynamics of (s_t, s_t+1)."""
+        return self.inverse_dynamics(torch.cat([observations, next_observations], dim=-1)).clamp(-1.0, 1.0)
 
     @staticmethod
     def scale_width(config: dict, width: int) -> dict:
