@@ -27,12 +27,17 @@ def _raw(path: Path) -> dict:
     return yaml.safe_load(path.read_text()) or {}
 
 
+def _variants(base: str, cards_dir: Path) -> dict:
+    """A card's variants, with those of the cards it includes (t-dgr has dgr's -bc and -vq)."""
+    return _load_file(cards_dir / f"{base}.yaml", cards_dir).get("variants") or {}
+
+
 def card_names(cards_dir: Path = CARDS_DIR) -> list[str]:
     """Every method: each card, and each of its ``variants`` as ``<card>-<variant>``."""
     names = []
     for base in _base_cards(cards_dir):
         names.append(base)
-        names += [f"{base}-{variant}" for variant in (_raw(cards_dir / f"{base}.yaml").get("variants") or {})]
+        names += [f"{base}-{variant}" for variant in _variants(base, cards_dir)]
     return names
 
 
@@ -41,8 +46,7 @@ def _split(name: str, cards_dir: Path) -> tuple[str, str | None]:
     if not name.startswith("_") and (cards_dir / f"{name}.yaml").exists():
         return name, None
     base, _, variant = name.rpartition("-")
-    if base and (cards_dir / f"{base}.yaml").exists() and variant in (_raw(cards_dir / f"{base}.yaml").get(
-            "variants") or {}):
+    if base and (cards_dir / f"{base}.yaml").exists() and variant in _variants(base, cards_dir):
         return base, variant
     raise unknown_choice("method", name, card_names(cards_dir))
 

@@ -15,6 +15,11 @@ from corl_bench.errors import UsageError
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
 
+def _position(task: TaskSpec, data) -> int:
+    """Where ``task`` is within the handle (a multitask handle holds every task)."""
+    return data.task_indices.index(task.index)
+
+
 class Alignment:
     name = "base"
 
@@ -26,7 +31,7 @@ class Alignment:
     def _fit_normalizer(self, task: TaskSpec, data) -> None:
         """Per-task observation statistics, from the task's own data (``normalize: true``)."""
         if self.config.get("normalize", False):
-            self.normalizers[task.index] = GaussianNormalizer.fit(data.arrays()["observations"])
+            self.normalizers[task.index] = GaussianNormalizer.fit(data.arrays(_position(task, data))["observations"])
 
     def _normalized(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
         observations = np.asarray(observations, dtype=np.float32)
@@ -54,6 +59,11 @@ class Alignment:
 
     def decode_actions(self, aligned: np.ndarray, task_id: int | None) -> np.ndarray:
         raise NotImplementedError
+
+    def observation_mask(self, task_id: int) -> np.ndarray:
+        """The aligned observation dimensions that carry task ``task_id``'s state (generated
+        states are projected onto them)."""
+        return np.ones(self.obs_dim, dtype=np.float32)
 
     def state_dict(self) -> dict:
         return {"normalizers": {k: n.state_dict() for k, n in self.normalizers.items()}}
@@ -123,6 +133,11 @@ class PadAlignment(Alignment):
         mask[..., :width] = 1.0
         return padded, mask
 
+    def observation_mask(self, task_id: int) -> np.ndarray:
+        mask = np.zeros(self.obs_dim, dtype=np.float32)
+        mask[: self.sequence.tasks[task_id].obs_dim] = 1.0
+        return mask
+
     def decode_actions(self, aligned, task_id):
         if task_id is None:  # task-agnostic: the evaluator uses the env's own leading slice
             return aligned
@@ -155,9 +170,10 @@ class VQAlignment(Alignment):
         self._fit_normalizer(task, data)
         seed = int(self.config.get("seed", 0)) * 7919 + task.index
         rng = np.random.default_rng(seed)
+        position = _position(task, data)
 
         def sample(batch_size):
-            batch = data.sample(batch_size, rng)
+            batch = data.sample(batch_size, rng, position)
             return self._normalized(batch["observations"], task.index), batch["actions"]
 
         steps = int(self.config.get("steps") or max(1, int(self.config["_steps_per_task"] * float(

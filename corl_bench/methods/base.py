@@ -21,11 +21,11 @@ from corl_bench.sequences import SequenceSpec, TaskSpec
 class Footprint:
     """What a method keeps: for comparisons at equal memory."""
 
-    parameters: int               # parameters needed at inference, all tasks
+    parameters: int               # parameters kept across tasks: learners, per-task copies, generators
     trainable_parameters: int     # parameters updated by the optimizer at some point
     retained_samples: int         # transitions kept across tasks (replay memories)
-    retained_bytes: int           # bytes of those samples plus any stored generators
-    models: int = 1               # independent networks kept (separate: one per task)
+    retained_bytes: int           # bytes of those samples plus any stored generators (with EMA copies)
+    models: int = 1               # independent networks kept (separate: one per task; + each generator)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -85,7 +85,13 @@ class ComposedMethod(Method):
     # the Method contract -----------------------------------------------------------------
     def begin_task(self, task: TaskSpec, data: TaskData) -> int:
         self._task, self._data = task, data
-        self.alignment.fit(task, data)
+        # a continual method fits the alignment of its task in the task's phase; a reference
+        # that sees all data at once (multitask) fits every task's in its first phase
+        if not self.needs_all_data:
+            self.alignment.fit(task, data)
+        elif task.index == 0:
+            for each in data.tasks:
+                self.alignment.fit(each, data)
         self.strategy.on_task_start(task, data)
         return self._steps_per_task
 
@@ -189,10 +195,12 @@ class ComposedMethod(Method):
                          if not name.startswith("ema_"))
         kept = self.strategy.parameters_kept()
         samples, sample_bytes = self.strategy.retained()
+        generators = self.strategy.generators()
+        generator_parameters = sum(g.parameter_count() for g in generators)
         return Footprint(
-            parameters=parameters + self.alignment.parameters() + kept,
-            trainable_parameters=parameters + self.alignment.parameters(),
+            parameters=parameters + self.alignment.parameters() + kept + generator_parameters,
+            trainable_parameters=parameters + self.alignment.parameters() + generator_parameters,
             retained_samples=samples,
-            retained_bytes=sample_bytes,
-            models=len(learners),
+            retained_bytes=sample_bytes + sum(g.nbytes() for g in generators),
+            models=len(learners) + len(generators),
         )

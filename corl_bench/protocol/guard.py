@@ -119,7 +119,8 @@ class TaskData:
         self, batch_size: int, horizon: int, rng: np.random.Generator, position: int = 0, discount: float = 1.0
     ) -> dict[str, np.ndarray]:
         """State windows s_t..s_{t+H-1} for sequence models, with the transition at t and the
-        return-to-go from t min-max normalized to [0, 1] over the task's dataset.
+        return-to-go from t min-max normalized to [0, 1] over the task's dataset, and
+        ``timesteps``: t's step within its episode.
 
         A window that runs past its episode's end repeats the episode's last next-state
         (an absorbing final state); ``valid`` marks the real steps."""
@@ -129,8 +130,9 @@ class TaskData:
             rtg = data.returns_to_go(discount)
             low, high = float(rtg.min()), float(rtg.max())
             ends = np.repeat(data.episode_starts + data.episode_lengths, data.episode_lengths)
-            self._window_cache[key] = ((rtg - low) / max(high - low, 1e-8), ends)
-        normalized_rtg, ends = self._window_cache[key]
+            starts = np.repeat(data.episode_starts, data.episode_lengths)
+            self._window_cache[key] = ((rtg - low) / max(high - low, 1e-8), ends, starts)
+        normalized_rtg, ends, episode_starts = self._window_cache[key]
         start = rng.integers(0, data.size, size=batch_size)
         offsets = np.arange(horizon)
         index = start[:, None] + offsets[None, :]
@@ -145,6 +147,7 @@ class TaskData:
             "next_observations": data.next_observations[start],
             "actions": data.actions[start],
             "returns": normalized_rtg[start].astype(np.float32)[:, None],
+            "timesteps": (start - episode_starts[start]).astype(np.int64),
             "task": np.full(batch_size, self._tasks[position].index, dtype=np.int64),
         }
 

@@ -65,6 +65,13 @@ class BCLearner(nn.Module):
     def predict(self, observations: torch.Tensor, task: torch.Tensor | None, generator=None) -> torch.Tensor:
         return self(observations, task)
 
+    @torch.no_grad()
+    def label_actions(self, observations: torch.Tensor, next_observations: torch.Tensor | None,
+                      task: torch.Tensor | None) -> torch.Tensor:
+        """Actions for given states (generative replay labels generated states with the previous
+        learner, as DGR and t-DGR do)."""
+        return self(observations, task)
+
     @staticmethod
     def scale_width(config: dict, width: int) -> dict:
         """Presets and --param-budget scale the hidden width, keeping the depth."""

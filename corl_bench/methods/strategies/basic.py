@@ -61,6 +61,10 @@ class Strategy:
         """Samples kept across tasks and their bytes (replay memories), for the footprint."""
         return 0, 0
 
+    def generators(self) -> list:
+        """Generative models kept across tasks (generative replay), for the footprint."""
+        return []
+
     def on_task_end(self, task, data) -> None:
         """Importance estimates, pruning, memory updates go here."""
 
