@@ -1,5 +1,6 @@
 """Regularization, replay and A-GEM: the properties their papers rely on, and every named
-variant learning two tasks on tiny synthetic data (no env)."""
+baseline and variant (generative replay included) learning two tasks on tiny synthetic data
+(no env)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,10 @@ def _synthetic(task, seed=0):
 
 def _learn(method, sequence, index):
     task = sequence.tasks[index]
-    handle = TaskData([task], [_synthetic(task)], index)
+    if method.needs_all_data:  # a reference (multitask-vq) gets every task's data, as the driver gives it
+        handle = TaskData(list(sequence.tasks), [_synthetic(t) for t in sequence.tasks], index)
+    else:
+        handle = TaskData([task], [_synthetic(task)], index)
     method.learn_task(task, handle)
     handle.revoke()
 
@@ -84,7 +88,8 @@ def test_replay_memory_stays_within_capacity_and_mixes_in_the_ratio(cw3):
     assert set(batch["task"].tolist()[12:]) <= {0, 1}
 
 
-VARIANTS = [n for n in method_names() if n.endswith(("-bc", "-vq")) or n in ("ewc", "l2", "mas", "replay", "agem")]
+VARIANTS = [n for n in method_names() if n.endswith(("-bc", "-vq"))
+            or n in ("ewc", "l2", "mas", "replay", "agem", "packnet", "dgr", "t-dgr", "cugro")]
 
 
 @pytest.mark.parametrize("name", VARIANTS)

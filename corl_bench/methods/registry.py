@@ -18,13 +18,18 @@ def _learners() -> dict:
 
 def _strategies() -> dict:
     from corl_bench.methods.strategies.basic import STRATEGIES
+    from corl_bench.methods.strategies.generative_replay import (
+        DeepGenerativeReplay,
+        DualGenerativeReplay,
+    )
     from corl_bench.methods.strategies.masks import SelectiveWeights
     from corl_bench.methods.strategies.modulation_pool import ModulationPool
     from corl_bench.methods.strategies.packnet import PackNet
     from corl_bench.methods.strategies.regularization import REGULARIZATION_STRATEGIES
 
     return {**STRATEGIES, "masks": SelectiveWeights, "modulation_pool": ModulationPool,
-            "packnet": PackNet, **REGULARIZATION_STRATEGIES}
+            "packnet": PackNet, **REGULARIZATION_STRATEGIES,
+            "dgr": DeepGenerativeReplay, "cugro": DualGenerativeReplay}
 
 
 def learner_class(name: str):

@@ -1,0 +1,70 @@
+# cugro: CuGRO (Liu et al., "Continual Offline Reinforcement Learning via Diffusion-based Dual
+# Generative Replay", ICML 2024; github NJU-RL/CuGRO, main-gene.py, diffusion_SDE/model.py):
+# a task-conditioned diffusion state generator and a state-conditioned diffusion behavior
+# generator, both retrained on the current task's data plus generated (state, action) pairs of
+# past tasks; the policy trains on the same mixture. Every simplification is under `deviations`.
+name: cugro
+description: "CuGRO - dual diffusion replay: a task-conditioned state generator and a state-conditioned behavior generator"
+include: _bc_learner.yaml       # the policy learns single (state, action) pairs: the MLP learner
+method:
+  alignment: pad                # corl-bench baseline default: padding alignment
+  learner: bc                   # corl-bench: the harness's policy (CuGRO acts with its behavior generator + critic)
+  strategy: cugro
+alignment:
+  obs_width: null               # pad: null = the sequence's widest observation
+  normalize: true               # CuGRO normalizes per task (LimitsNormalizer); corl-bench's per-task GaussianNormalizer
+strategy:
+  replay_ratio: null            # null = CuGRO: batches uniform over the new data and k generated sets of its size, k / (k + 1) generated at task k
+  samples_per_task: null        # null = CuGRO: as many generated pairs per past task as the new task has transitions (data_len)
+  generator_updates_per_step: 1 # corl-bench: each generator takes one step per learner update (CuGRO: 600 epochs each, behavior model first)
+  reset_optimizer: true         # CW: reset_optimizer_on_task_change=True (the learner; the generators' optimizers carry over)
+  state_generator:
+    hidden: [512, 256, 128]     # CuGRO GenerateNet / ScoreNet: residual blocks 512, 256, 128 (down), 256, 512 (up)
+    embed_dim: 128              # CuGRO: step and condition embeddings of width 128
+    n_diffusion_steps: 1000     # corl-bench: discrete cosine schedule, K = 1000 (CuGRO: continuous VP-SDE, linear schedule)
+    loss: l2                    # CuGRO: denoising score matching (equivalent to the epsilon MSE)
+    sampler: ddim               # corl-bench: DDIM ...
+    ddim_stride: 10             # ... 100 steps (CuGRO: DPM-Solver, --diffusion_steps 100)
+    ema: false                  # CuGRO: no EMA
+    lr: 1.0e-4                  # CuGRO: --lr 1e-4 (Adam)
+    batch_size: 4096            # CuGRO: --batch_size 4096
+    grad_clip: 1.0              # CuGRO: clip_grad_norm_ 1.0
+  behavior_generator:           # CuGRO: the same network family and training settings as the state generator
+    hidden: [512, 256, 128]     # CuGRO GenerateNet / ScoreNet: residual blocks 512, 256, 128 (down), 256, 512 (up)
+    embed_dim: 128              # CuGRO: step and condition embeddings of width 128
+    n_diffusion_steps: 1000     # corl-bench: discrete cosine schedule, K = 1000 (CuGRO: continuous VP-SDE, linear schedule)
+    loss: l2                    # CuGRO: denoising score matching (equivalent to the epsilon MSE)
+    sampler: ddim               # corl-bench: DDIM ...
+    ddim_stride: 10             # ... 100 steps (CuGRO: DPM-Solver, --diffusion_steps 100)
+    ema: false                  # CuGRO: no EMA
+    lr: 1.0e-4                  # CuGRO: --lr 1e-4 (Adam)
+    batch_size: 4096            # CuGRO: --batch_size 4096
+    grad_clip: 1.0              # CuGRO: clip_grad_norm_ 1.0
+overrides: {}
+presets:                        # the generators' CPU scaling (the learner's is in its part file)
+  smoke: {strategy.state_generator.hidden: [32, 16], strategy.state_generator.embed_dim: 16,
+          strategy.state_generator.n_diffusion_steps: 20, strategy.state_generator.batch_size: 32,
+          strategy.behavior_generator.hidden: [32, 16], strategy.behavior_generator.embed_dim: 16,
+          strategy.behavior_generator.n_diffusion_steps: 20, strategy.behavior_generator.batch_size: 32,
+          strategy.samples_per_task: 256}
+  quick: {strategy.state_generator.hidden: [256, 128, 64], strategy.state_generator.n_diffusion_steps: 100,
+          strategy.state_generator.batch_size: 256, strategy.behavior_generator.hidden: [256, 128, 64],
+          strategy.behavior_generator.n_diffusion_steps: 100, strategy.behavior_generator.batch_size: 256,
+          strategy.samples_per_task: 5000}
+variants:                       # -vq: QSA alignment (a -bc variant would be this card: cugro learns pairs, so it uses the MLP learner already)
+  vq:
+    description: "CuGRO (QSA alignment, as vqcd)"
+    parts: [_qsa_alignment.yaml]
+    set: {method.alignment: vq}
+deviations:
+  - "no critic and no Q-weighted action selection: CuGRO acts by sampling 32 actions from its behavior generator and picking by softmax(alpha Q), alpha 100, with a multi-head critic distilled on generated pairs; here the harness's BC learner is the policy, trained on the new data plus the generated pairs (what CuGRO's generators replay), and acts deterministically"
+  - "a discrete cosine-schedule epsilon diffusion (the diffuser learner's GaussianDiffusion) with DDIM replaces CuGRO's continuous VP-SDE score model with DPM-Solver; the MLP denoiser embeds the step with sinusoids instead of Gaussian Fourier features"
+  - "the two generators train concurrently with the policy, one update each per policy update, instead of 600 epochs each in turn (behavior model, then state generator); the state generator skips the last task, as CuGRO"
+  - "the generated pool is fixed per task (generated once at the task's start, as CuGRO) and mixed into every batch at exactly the replay share (CuGRO draws uniformly from the concatenation: the same share in expectation)"
+  - "states are Gaussian-normalized per task (CuGRO: min-max to [-1, 1]); generated actions are clipped to [-1, 1] as CuGRO's, generated states are not clipped"
+  - "the behavior generator models the padded action vector; padded dimensions are zeros in the data and are masked out of the policy's loss"
+  - "smoke and quick presets: narrower MLPs, K = 20 / 100 with 2 / 10 DDIM steps, batch 32 / 256 and at most 256 / 5000 generated pairs per past task (CPU budget)"
+search_space:                   # Optuna ranges (fairness issue)
+  strategy.replay_ratio: {type: float, low: 0.5, high: 0.9}        # CuGRO's k / (k + 1) spans 0.5 (task 2) to 0.9 (task 10)
+  strategy.behavior_generator.lr: {type: float, low: 3.0e-5, high: 3.0e-4, log: true}   # around CuGRO's 1e-4
+  learner.lr: {type: float, low: 1.0e-4, high: 3.0e-3, log: true}  # around CW's 1e-3

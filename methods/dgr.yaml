@@ -1,0 +1,69 @@
+# dgr: deep generative replay (Shin et al., "Continual Learning with Deep Generative Replay",
+# NeurIPS 2017) with a diffusion generator, as the DGR baseline of t-DGR (Yue et al., "t-DGR: A
+# Trajectory-Based Deep Generative Replay Method for Continual Learning in Decision Making";
+# github WilliamYue37/t-DGR, methods/dgr/train_DGR.py): a temporal U-Net generates state windows
+# of past tasks from their task one-hot; the learner as it ended the previous task labels the
+# generated states with actions; generated samples make up `replay_ratio` of every batch.
+# The generator reads data only through the current task's TaskData handle.
+name: dgr
+description: "DGR - a task-conditioned diffusion generator of state windows replays past tasks, labelled by the previous learner"
+include: _diffuser_learner.yaml   # the shared diffuser learner: the strategy is the only difference
+method:
+  alignment: pad                # corl-bench baseline default: padding alignment
+  learner: diffuser             # corl-bench: the same learner as vqcd (variant -bc: the MLP, as t-DGR)
+  strategy: dgr
+alignment:
+  obs_width: null               # pad: null = the sequence's widest observation
+  normalize: true               # as vqcd: a per-task GaussianNormalizer (the generator models normalized states)
+strategy:
+  replay_ratio: 0.85            # t-DGR code, its DGR baseline: --ratio 0.85 generated share (t-DGR itself 0.9; Shin et al.: importance of the new task 0.5)
+  generator_replay_ratio: null  # null = t-DGR's dataset: W generated windows beside ~N real ones (one per start), share W / (W + N)
+  pool_windows: null            # null = t-DGR: ceil(ratio / (1 - ratio) * N / H) generated windows at each task start (N = the task's transitions)
+  horizon: 16                   # t-DGR: --horizon 16 for a state learner; a window learner (diffuser) generates its own horizon
+  trajectory_time: false        # DGR: no; t-DGR (card t-dgr): the generator is conditioned on the window's start step
+  generator_updates_per_step: 1 # corl-bench: one generator update per learner update (t-DGR trains both in parallel threads)
+  warmup_ratio: 5.0             # t-DGR: --warmup 50000 extra generator steps on the first task, next to --steps 10000 per task
+  reset_optimizer: true         # CW: reset_optimizer_on_task_change=True (the learner's optimizer; the generator's carries over, as t-DGR's trainer)
+  generator:
+    dim: 128                    # t-DGR: --dim 128
+    dim_mults: [1, 2, 4, 8]     # t-DGR: TemporalUnet dim_mults (1, 2, 4, 8)
+    kernel_size: 5              # t-DGR: kernel 5
+    n_diffusion_steps: 1000     # t-DGR: --timesteps 1000, cosine schedule
+    loss: l1                    # t-DGR: loss_type 'l1' on the noise
+    sampler: ancestral          # t-DGR: the full ancestral chain (p_sample_loop)
+    ddim_stride: 20             # corl-bench: used with sampler ddim (presets smoke, quick)
+    ema: true                   # t-DGR: samples come from the EMA generator ...
+    ema_decay: 0.995            # ... decay 0.995 ...
+    ema_every: 10               # ... every 10 steps ...
+    ema_start: 2000             # ... from step 2000
+    lr: 1.0e-4                  # t-DGR: --lr 1e-4 (Adam)
+    batch_size: 32              # t-DGR: --batch_size 32
+    grad_clip: null             # t-DGR: max_grad_norm None
+overrides: {}
+presets:                        # the generator's CPU scaling (the learner's is in its part file)
+  smoke: {strategy.generator.dim: 8, strategy.generator.dim_mults: [1, 2], strategy.generator.n_diffusion_steps: 20, strategy.generator.sampler: ddim,
+          strategy.generator.ddim_stride: 10, strategy.generator.ema_start: 10, strategy.warmup_ratio: 1.0}
+  quick: {strategy.generator.dim: 16, strategy.generator.n_diffusion_steps: 100, strategy.generator.sampler: ddim,
+          strategy.generator.ddim_stride: 10, strategy.generator.ema_start: 500, strategy.warmup_ratio: 1.0}
+variants:                       # named variants: <name>-bc (MLP learner, t-DGR's setting), <name>-vq (QSA alignment)
+  bc:
+    description: "DGR (MLP behavior-cloning learner, as in t-DGR's experiments)"
+    parts: [_bc_learner.yaml]
+    set: {method.learner: bc}
+  vq:
+    description: "DGR (QSA alignment, as vqcd)"
+    parts: [_qsa_alignment.yaml]
+    set: {method.alignment: vq}
+deviations:
+  - "the generated replay is fixed per task: the pool is generated once at the task's start by the generator and learner as they ended the previous task (as t-DGR), then mixed into every batch at exactly replay_ratio (t-DGR draws uniformly from the concatenated dataset: the same share in expectation)"
+  - "the task one-hot enters the U-Net through a condition MLP next to the diffusion-step embedding; t-DGR concatenates it to the window as extra channels"
+  - "t-dgr: the trajectory time is embedded like the diffusion step and concatenated into every block's embedding; t-DGR adds its own embedding after each block's second convolution. Start steps come from the windows the generator saw (1 + the latest, t-DGR's maxi)"
+  - "no linear attention in the U-Net (t-DGR's TemporalUnet has it; corl-bench reuses the diffuser learner's U-Net), no gradient accumulation (t-DGR: 2) and no mixed precision"
+  - "with the diffuser learner the generator produces windows of the learner's horizon (8) plus one channel with the window's normalized return-to-go (the return-conditioned planner needs it), and the previous learner labels a window's first transition with its inverse dynamics; t-DGR's BC learner (variant -bc) needs neither"
+  - "states are Gaussian-normalized per task and x0 is not clipped; t-DGR uses raw Meta-World states and clips x0 to [-1, 1]"
+  - "t-dgr-bc uses the shared BC learner (CW's 256x4 with LayerNorm, lr 1e-3, batch 128), not t-DGR's 512x4 ReLU MLP (lr 1e-4, batch 32), so that the strategy is the only difference between baselines"
+  - "smoke and quick presets: a narrow U-Net (two levels at smoke), K = 20 / 100 with DDIM (stride 10) instead of 1000 ancestral steps, and warmup_ratio 1 (CPU budget)"
+search_space:                   # Optuna ranges (fairness issue): around the published ratios
+  strategy.replay_ratio: {type: float, low: 0.5, high: 0.95}            # Shin et al. 0.5, DGR 0.85, t-DGR 0.9
+  strategy.generator.lr: {type: float, low: 3.0e-5, high: 3.0e-4, log: true}   # around t-DGR's 1e-4
+  learner.lr: {type: float, low: 1.0e-4, high: 1.0e-3, log: true}
