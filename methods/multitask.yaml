@@ -10,4 +10,9 @@ alignment:
   obs_width: null               # pad: null = the sequence's widest observation
 strategy: {}                    # batches are task-balanced; the optimizer carries across phases
 overrides: {}
+variants:                       # -vq: QSA alignment (methods/_qsa_alignment.yaml), for comparisons with vqcd and the -vq baselines
+  vq:
+    description: "Multi-task reference (QSA alignment, as vqcd; every task's QSA fitted in the first phase)"
+    parts: [_qsa_alignment.yaml]
+    set: {method.alignment: vq}
 search_space: {}                # a reference: run with the learner's defaults, never tuned
