@@ -128,3 +128,18 @@ def test_packnet_frees_and_freezes_the_documented_fractions(cw3):
     for (before, mine), after in zip(frozen, strategy._weights(strategy.owned)):
         assert torch.equal(before[mine], after.detach()[mine])
     np.testing.assert_array_equal(actions, method.act(observations, 0))
+
+
+def test_every_search_space_names_real_config_keys_with_valid_ranges(cw3):
+    from corl_bench.config import load_card
+    from corl_bench.tuning import tunable_methods
+
+    names = tunable_methods()
+    assert {"dgr", "t-dgr", "cugro", "dgr-bc", "cugro-vq"} <= set(names)
+    for name in names:
+        space = load_card(name)["search_space"]
+        for key, spec in space.items():
+            value = spec["choices"][0] if spec.get("type") == "categorical" else spec["low"]
+            if spec.get("type") != "categorical":
+                assert float(spec["low"]) < float(spec["high"]), (name, key)
+            resolve_config(name, cw3, "smoke", [f"{key}={value}"])  # an unknown key is a UsageError
