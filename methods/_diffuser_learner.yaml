@@ -25,5 +25,10 @@ learner:
 presets:                        # how the diffuser scales on a CPU; steps, data and episodes come from the preset
   smoke: {learner.dim: 8, learner.n_diffusion_steps: 20, learner.ddim_stride: 10, learner.ema_start: 10,
           learner.inv_hidden: 32}
-  quick: {learner.dim: 16, learner.n_diffusion_steps: 100, learner.ddim_stride: 10, learner.ema_start: 500,
-          run.eval_every: 0}      # width-16 U-Net, 10 DDIM steps; evaluation at task ends only (CPU budget)
+  quick: {learner.dim: 32, learner.n_diffusion_steps: 100, learner.ddim_stride: 10, learner.ema_start: 500,
+          run.eval_every: 0}      # width-32 U-Net, 10 DDIM steps; evaluation at task ends only (CPU budget)
+# Why width 32 at quick: the first U-Net level carries every state dim at full resolution, so
+# a width below the state width (QSA 20, CW 39) is a bottleneck. Measured on cw3 hammer
+# (/tmp-style script: DiffuserLearner, batch 32, lr 3e-4): diffusion loss after 1000 updates
+# 0.789 at width 16 and 0.669 at width 32, at about the same time per update on this CPU
+# (Python overhead dominates both).
