@@ -62,6 +62,7 @@ class TaskMasks:
         self.owner = [torch.full(conv.parametrizations.weight.original.shape, -1, dtype=torch.int16)
                       for conv in self.layers[0]]
         self.active: int | None = None
+        self._prepared = None  # (task, snapshot, factors and frozen parts) of restore_outside
 
     def originals(self, network_index: int) -> list[torch.Tensor]:
         return [conv.parametrizations.weight.original for conv in self.layers[network_index]]
@@ -75,6 +76,7 @@ class TaskMasks:
 
     def assign(self, task: int, release_fraction: float = 0.5) -> None:
         """Draw task's positions among the free ones, ``rate`` of each layer."""
+        self._prepared = None
         if any(bool((o == task).any()) for o in self.owner):
             return  # already owns positions (resumed run)
         for index, owner in enumerate(self.owner):
@@ -110,10 +112,24 @@ class TaskMasks:
 
     @torch.no_grad()
     def restore_outside(self, task: int, snapshot: list[list[torch.Tensor]]) -> None:
-        """Every position outside task's mask back to its snapshot value (online and EMA)."""
-        for network_index, frozen in enumerate(snapshot):
-            for original, owner, before in zip(self.originals(network_index), self.owner, frozen):
-                original.copy_(torch.where(owner == task, original, before))
+        """Every position outside task's mask back to its snapshot value (online and EMA).
+
+        Runs after every update, so it is two fused in-place ops per network,
+        ``w <- w * keep + before * (1 - keep)``, with ``keep`` and the frozen part computed once
+        per (task, snapshot); exact, since the kept values are multiplied by 1 and added to 0."""
+        cached = self._prepared
+        if cached is None or cached[0] != task or cached[1] is not snapshot:
+            keep = [owner == task for owner in self.owner]
+            prepared = []
+            for frozen in snapshot:
+                factors = [k.to(before.dtype) for k, before in zip(keep, frozen)]
+                fixed = [torch.where(k, torch.zeros_like(before), before) for k, before in zip(keep, frozen)]
+                prepared.append((factors, fixed))
+            cached = self._prepared = (task, snapshot, prepared)
+        for network_index, (factors, fixed) in enumerate(cached[2]):
+            originals = self.originals(network_index)
+            torch._foreach_mul_(originals, factors)
+            torch._foreach_add_(originals, fixed)
 
     def state_dict(self) -> dict:
         return {"owner": [o.clone() for o in self.owner], "generator": self.generator.get_state()}
@@ -122,6 +138,7 @@ class TaskMasks:
         self.owner = [o.clone() for o in state["owner"]]
         self.generator.set_state(state["generator"])
         self.active = None
+        self._prepared = None
 
 
 class SelectiveWeights(Strategy):
