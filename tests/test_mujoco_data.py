@@ -124,3 +124,23 @@ def test_every_quality_is_known():
 def test_missing_behavior_policy_is_one_line(tmp_path):
     with pytest.raises(UsageError, match="no shipped behavior policy"):
         read_levels("Walker2d-v5", tmp_path)
+
+
+def test_a_dataset_of_replaced_snapshots_is_rebuilt(behavior_root, tmp_path, monkeypatch):
+    """Re-exporting a longer training run replaces snapshot files: data rolled out from the
+    old ones is stale (its segments' SHA-256 no longer match) and is rebuilt, not reused."""
+    from corl_bench.data import builders, mujoco_builder
+
+    hopper = get_sequence("d4rl-m").tasks[0]
+    dataset = build_mujoco_dataset(hopper, "medium", 200, num_envs=2, root=behavior_root, progress=False)
+    assert mujoco_builder.stale_reason(dataset, hopper, behavior_root) is None
+    levels_path = behavior_root / "Hopper-v5" / "levels.json"
+    levels = json.loads(levels_path.read_text())
+    for snapshot in levels["snapshots"]:
+        if snapshot["file"] == levels["medium"]:
+            snapshot["sha256"] = "0" * 64
+    levels_path.write_text(json.dumps(levels))
+    reason = mujoco_builder.stale_reason(dataset, hopper, behavior_root)
+    assert reason and levels["medium"] in reason
+    monkeypatch.setattr(mujoco_builder, "behavior_root", lambda: behavior_root)
+    assert builders._stale(hopper, dataset, progress=False)

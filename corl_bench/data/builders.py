@@ -7,6 +7,7 @@ every dataset's metadata (see datasets/README.md for the levels and the rates me
 
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 
@@ -153,6 +154,18 @@ def missing_inputs(sequence: SequenceSpec, sources: dict | None = None) -> str |
     return None
 
 
+def _stale(task: TaskSpec, dataset: str, progress: bool) -> bool:
+    """A MuJoCo dataset built from behavior snapshots that were since replaced is rebuilt."""
+    if task.kind == "metaworld":
+        return False
+    from corl_bench.data.mujoco_builder import stale_reason
+
+    reason = stale_reason(dataset, task)
+    if reason:
+        print(f"corl-bench: rebuilding {reason}", file=sys.stderr)
+    return reason is not None
+
+
 def default_quality(sequence: SequenceSpec) -> str:
     return sequence.tasks[0].quality or "expert"
 
@@ -180,7 +193,8 @@ def ensure_sequence_data(
     sources = {t.name: t.source for t in sequence.tasks} | {k: v for k, v in (sources or {}).items() if v}
     ids: dict[str, str] = {name: source for name, source in sources.items() if source}
     distinct = {t.name: t for t in sequence.tasks if t.name not in ids}
-    missing = [t for t in distinct.values() if force or not store.exists(task_dataset_id(t, quality, size))]
+    missing = [t for t in distinct.values() if force or not store.exists(task_dataset_id(t, quality, size))
+               or _stale(t, task_dataset_id(t, quality, size), progress)]
     bar = tqdm(total=len(missing), desc=f"datasets {sequence.name} [{quality}]", unit="task",
                disable=not progress or not missing)
     for task in distinct.values():

@@ -102,6 +102,19 @@ def read_levels(name: str, root: Path | None = None) -> tuple[dict, Path]:
     return json.loads(path.read_text()), directory / "snapshots"
 
 
+def stale_reason(dataset: str, task: TaskSpec, root: Path | None = None) -> str | None:
+    """Why a built dataset no longer matches the shipped behavior policies (a snapshot it was
+    rolled out from changed or is gone, e.g. after a longer training run was re-exported);
+    None when it still matches."""
+    levels, _ = read_levels(behavior_name(task), root)
+    shipped = {s["file"]: s["sha256"] for s in levels["snapshots"]}
+    for segment in store.info(dataset).get("segments", []):
+        policy, digest = segment.get("policy"), segment.get("sha256")
+        if policy is not None and shipped.get(policy) != digest:
+            return f"{dataset} was rolled out from {policy} ({str(digest)[:12]}), which the shipped {levels['env_id']} policy no longer has"
+    return None
+
+
 @dataclass
 class Segment:
     policy: str | None     # snapshot file name, None = uniform random actions
