@@ -184,3 +184,20 @@ def test_actor_rescales_to_bounds(tmp_path):
     np.testing.assert_allclose(out, [[1.0 + t, -1.0 - 2.0 * t]] * 3, atol=1e-6)
     with pytest.raises(ValueError, match="shape"):
         actor.act(np.zeros((3, 5)), deterministic=True)
+
+
+def test_replay_check_reads_the_runs_buffer_in_collection_order(full_run):
+    """The real SAC buffer of a run, as `data replay-check` reads it: one entry per env step,
+    episodes ending where SB3 marked them done, their returns those of SAC's own Monitor."""
+    from stable_baselines3 import SAC
+
+    from corl_bench.data.replay_check import episode_returns, read_sb3_buffer
+
+    buffer = sorted((full_run / "resume").glob("replay_buffer_step_*.pkl"))[-1]
+    rewards, dones = read_sb3_buffer(buffer)
+    assert rewards.shape == dones.shape == (600,)
+    returns = episode_returns(rewards, dones)
+    assert len(returns) == int(dones.sum()) >= 1
+    model = SAC.load(sorted((full_run / "resume").glob("model_step_*.zip"))[-1])
+    monitored = [e["r"] for e in model.ep_info_buffer]  # the last (up to 100) episodes
+    np.testing.assert_allclose(returns[-len(monitored):], monitored, rtol=1e-4, atol=1e-3)
