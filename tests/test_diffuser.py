@@ -66,16 +66,23 @@ def test_ddim_stride_one_matches_a_step_by_step_deterministic_reverse():
     w = 1.2
     got = diffusion.ddim_sample(first, returns, 1, w, generator=torch.Generator().manual_seed(3), model=unet)
 
-    # the reference: same initial noise, two separate U-Net calls per step, eta = 0:
-    # x0 = (x - sqrt(1 - a_t) eps) / sqrt(a_t), x <- sqrt(a_prev) x0 + sqrt(1 - a_prev) eps
+    # the reference: same initial noise, eta = 0, the update written out:
+    # x0 = (x - sqrt(1 - a_t) eps) / sqrt(a_t), x <- sqrt(a_prev) x0 + sqrt(1 - a_prev) eps.
+    # eps comes from one U-Net call over [cond; uncond] rows, as the sampler batches it (the
+    # same rows in one matmul round the same way; K steps would amplify any difference)
     x = torch.randn(4, H, OBS, generator=torch.Generator().manual_seed(3))
     x[:, 0] = first
     ac = diffusion.alphas_cumprod
+    keep = torch.cat([torch.ones(4, 1), torch.zeros(4, 1)])
     with torch.no_grad():
         for t in reversed(range(K)):
-            steps = torch.full((4,), t)
-            cond = unet(x, steps, returns, use_dropout=False)
-            uncond = unet(x, steps, returns, force_dropout=True)
+            steps = torch.full((8,), t)
+            both = unet(torch.cat([x, x]), steps, torch.cat([returns, returns]), condition_mask=keep)
+            cond, uncond = both[:4], both[4:]
+            if t == K - 1:  # the batched halves are the separate conditional / unconditional calls
+                alone = unet(x, steps[:4], returns, use_dropout=False)
+                dropped = unet(x, steps[:4], returns, force_dropout=True)
+                assert torch.allclose(cond, alone, atol=1e-5) and torch.allclose(uncond, dropped, atol=1e-5)
             eps = uncond + w * (cond - uncond)
             x0 = diffusion.sqrt_recip_alphas_cumprod[t] * x - diffusion.sqrt_recipm1_alphas_cumprod[t] * eps
             x0 = x0.clamp(-1, 1)

@@ -30,6 +30,7 @@ import math
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 DEFAULTS: dict = {
     "horizon": 8,
@@ -72,13 +73,41 @@ class SinusoidalPosEmb(nn.Module):
         return torch.cat([args.sin(), args.cos()], dim=-1)
 
 
+class Conv1d(nn.Conv1d):
+    """``nn.Conv1d`` computed on the CPU as im2col plus one matrix product.
+
+    Same parameters and state-dict keys (parametrizations such as the SWA masks apply to
+    ``weight`` as usual), same result up to float rounding. The U-Net's inputs are tiny
+    (batch x channels x horizon <= 32), where oneDNN's per-call cost dominates: forward
+    0.5 ms instead of 1.1 ms for (20, 256, 2) and 62 us instead of 218 us for (20, 32, 8)
+    on the 2-core CPU (``benchmarks/test_bench_diffuser.py`` has the end-to-end figures).
+    CUDA tensors and configurations other than plain zero-padded convolutions use PyTorch's.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.device.type != "cpu" or self.groups != 1 or self.dilation != (1,) or self.padding_mode != "zeros" \
+                or not isinstance(self.padding, tuple):
+            return super().forward(x)
+        kernel, stride, pad = self.kernel_size[0], self.stride[0], self.padding[0]
+        padded = F.pad(x, (pad, pad)) if pad else x
+        columns = padded.unfold(2, kernel, stride)                   # (B, C, L_out, k)
+        batch, channels, length, _ = columns.shape
+        columns = columns.permute(0, 2, 1, 3).reshape(batch * length, channels * kernel)
+        weight = self.weight.reshape(self.out_channels, channels * kernel)
+        if self.bias is not None:
+            out = torch.addmm(self.bias, columns, weight.t())
+        else:
+            out = columns @ weight.t()
+        return out.reshape(batch, length, self.out_channels).transpose(1, 2)
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d -> GroupNorm -> Mish, length preserving (odd kernel, 'same' padding)."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, groups: int = GROUPS):
         super().__init__()
         self.block = nn.Sequential(
-            nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
+            Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(groups, out_channels),
             nn.Mish(),
         )
@@ -96,7 +125,7 @@ class ResidualTemporalBlock(nn.Module):
         ])
         self.time_mlp = nn.Sequential(nn.Mish(), nn.Linear(embed_dim, out_channels))
         self.residual_conv = (
-            nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+            Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
         )
 
     def forward(self, x: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
@@ -109,7 +138,7 @@ class ResidualTemporalBlock(nn.Module):
 class Downsample1d(nn.Module):
     def __init__(self, channels: int):
         super().__init__()
-        self.conv = nn.Conv1d(channels, channels, 3, stride=2, padding=1)
+        self.conv = Conv1d(channels, channels, 3, stride=2, padding=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.conv(x)
@@ -220,7 +249,7 @@ class TemporalUnet(nn.Module):
                 Upsample1d(width_in),
             ]))
         self.final_conv = nn.Sequential(
-            Conv1dBlock(dim, dim, kernel_size), nn.Conv1d(dim, transition_dim, 1)
+            Conv1dBlock(dim, dim, kernel_size), Conv1d(dim, transition_dim, 1)
         )
 
     def forward(
