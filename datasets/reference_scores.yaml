@@ -18,6 +18,7 @@ Walker2d-v5:
   v5: {random: 0.96, expert: 2715.913, random_std: 4.841, random_episodes: 100, random_seeds: "100000000..100000099", expert_std: 324.956, expert_snapshot: "step_290000.pt (step 290000)", expert_episodes: 10, expert_seeds: "10000..10009", source: "corl-bench measured (v5 env)"}
 HalfCheetah-v5:
   d4rl: {random: -280.178953, expert: 12135.0, source: "D4RL halfcheetah REF_MIN/REF_MAX (v2 env)"}
+  v5: {random: -290.676, expert: 6504.497, random_std: 87.063, random_episodes: 100, random_seeds: "100000000..100000099", expert_std: 158.322, expert_snapshot: "step_160000.pt (step 160000)", expert_episodes: 10, expert_seeds: "10000..10009", source: "corl-bench measured (v5 env)"}
 Ant-v5:
   d4rl: {random: -325.6, expert: 3879.7, source: "D4RL ant REF_MIN/REF_MAX (v2 env)"}
 # Continual World tasks are scored by success rate in [0, 1]: no reference needed.
