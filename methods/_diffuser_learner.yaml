@@ -29,6 +29,6 @@ presets:                        # how the diffuser scales on a CPU; steps, data 
           run.eval_every: 0}      # width-32 U-Net, 10 DDIM steps; evaluation at task ends only (CPU budget)
 # Why width 32 at quick: the first U-Net level carries every state dim at full resolution, so
 # a width below the state width (QSA 20, CW 39) is a bottleneck. Measured on cw3 hammer
-# (/tmp-style script: DiffuserLearner, batch 32, lr 3e-4): diffusion loss after 1000 updates
+# (`python benchmarks/scripts/diffuser_loss.py --dim 16|32`, batch 32, lr 3e-4): loss after 1000 updates
 # 0.789 at width 16 and 0.669 at width 32, at about the same time per update on this CPU
 # (Python overhead dominates both).

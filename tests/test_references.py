@@ -61,3 +61,18 @@ def test_wasserstein_matches_hand_computed_values():
     assert wasserstein_1d([0, 1, 2, 3], [0, 3]) == pytest.approx(0.5)
     row = compare({"full-replay": np.array([0.0, 2.0])}, {"full-replay": np.array([1.0])})["full-replay"]
     assert row["wasserstein_1"] == pytest.approx(1.0) and row["rebuilt"]["episodes"] == 1
+
+
+def test_measure_env_reads_the_expert_from_its_snapshot_and_measures_random_actions():
+    import yaml
+
+    from corl_bench.data.references import measure_env
+
+    line = measure_env("Hopper-v5", 2)
+    entry = yaml.safe_load("x:\n" + line)["x"]["v5"]
+    shipped = load_reference_scores()["Hopper-v5"]["v5"]
+    assert entry["expert"] == shipped["expert"] and entry["expert_episodes"] == shipped["expert_episodes"] == 10
+    assert entry["expert_seeds"] == shipped["expert_seeds"] and entry["random_episodes"] == 2
+    assert entry["random"] < 100  # uniform random actions fall within a few dozen steps
+    with pytest.raises(UsageError):
+        measure_env("Ant-v5", 2)

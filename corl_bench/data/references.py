@@ -9,6 +9,7 @@ picks the other. Every run records its choice in config.yaml and the report prin
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -78,17 +79,18 @@ def measure_env(env_name: str, episodes: int) -> str:
     tasks = {t.env_id: t for t in get_sequence("d4rl-m").tasks}
     if env_name not in tasks:
         raise unknown_choice("env", env_name, sorted(tasks))
-    levels, _ = read_levels(env_name)
+    levels, snapshot_dir = read_levels(env_name)
     expert = next(s for s in levels["snapshots"] if s["file"] == levels["expert"])
+    # the expert's episodes and seeds as its training run evaluated them (the snapshot's JSON)
+    meta = json.loads((snapshot_dir / levels["expert"]).with_suffix(".json").read_text())
+    seeds = [int(seed) for seed in meta["eval_seeds"]]
     random = measure_random_return(tasks[env_name], episodes)
-    from corl_bench.data.behavior import EVAL_SEED_BASE
-
     fields = {
         "random": random["random"], "expert": round(float(expert["eval_return_mean"]), 3),
         "random_std": random["random_std"], "random_episodes": random["random_episodes"],
         "random_seeds": random["random_seeds"], "expert_std": round(float(expert["eval_return_std"]), 3),
-        "expert_snapshot": f"{levels['expert']} (step {expert['step']})", "expert_episodes": 10,
-        "expert_seeds": f"{EVAL_SEED_BASE}..{EVAL_SEED_BASE + 9}",
+        "expert_snapshot": f"{levels['expert']} (step {expert['step']})",
+        "expert_episodes": len(meta["eval_returns"]), "expert_seeds": f"{seeds[0]}..{seeds[-1]}",
         "source": "corl-bench measured (v5 env)",
     }
     body = ", ".join(f'{k}: "{v}"' if isinstance(v, str) else f"{k}: {v}" for k, v in fields.items())
