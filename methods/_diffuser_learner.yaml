@@ -9,10 +9,11 @@ learner:
   kernel_size: 5                # CoD: conv kernel 5
   n_diffusion_steps: 200        # VQ-CD Table 3: K = 200
   ddim_stride: 20               # VQ-CD: DDIM stride 20 (10 denoising steps)
+  ddim_eta: 1.0                 # CoD: DDIMSampler(eta=1), the stochastic DDIM (the paper only says "DDIM"); 0 = deterministic
   condition_dropout: 0.25       # VQ-CD Table 3 / Decision Diffuser: classifier-free guidance dropout
   guidance_scale: 1.2           # VQ-CD Table 3: w = 1.2
   returns_condition: true       # VQ-CD: conditioned on the normalized return
-  clip_denoised: false          # corl-bench: states are Gaussian-normalized per task (CoD), so they exceed [-1, 1]; DD clips x0 only with its [-1, 1] LimitsNormalizer
+  clip_denoised: false          # corl-bench: no clipping (a number c clips x0 to [-c, c]); CoD clips x0 and x to [-1, 1] although its states are Gaussian-normalized, which cuts 36% of Hopper's values
   discount: 0.99                # VQ-CD paper: discounted returns-to-go, gamma 0.99 (CoD code: 1.0, undiscounted)
   target_return: 0.95           # VQ-CD Table 3 and CoD code (the paper's Algorithm 2 says 0.8)
   ema_decay: 0.995              # CoD: EMA 0.995 ...
@@ -26,7 +27,17 @@ presets:                        # how the diffuser scales on a CPU; steps, data 
   smoke: {learner.dim: 8, learner.n_diffusion_steps: 20, learner.ddim_stride: 10, learner.ema_start: 10,
           learner.inv_hidden: 32}
   quick: {learner.dim: 32, learner.n_diffusion_steps: 100, learner.ddim_stride: 10, learner.ema_start: 500,
-          run.eval_every: 0}      # width-32 U-Net, 10 DDIM steps; evaluation at task ends only (CPU budget)
+          learner.ema_every: 1, learner.ema_decay: 0.99,
+          run.eval_every: 0}      # width-32 U-Net, 10 DDIM steps, EMA window ~100 updates; evaluation at task ends only
+# Why the quick EMA differs: CoD's EMA (0.995 every 10 updates) averages over the last ~2000
+# updates, the whole quick task, so it samples from a blend of half-trained weights. Measured on
+# Hopper-v5 medium (`python benchmarks/scripts/diffuser_single_task.py`, width 32, 3000 updates,
+# one trained model): one-step plan error (RMSE of s_hat_{t+1}, normalized units; predicting no
+# change scores 0.209) 1.66 from the CoD-EMA U-Net and 0.50 from the online U-Net (DDIM eta 0).
+# With the quick EMA above: 0.51 (eta 0) and 0.27 (eta 1), Hopper score 0.107 and 0.129 after
+# 3000 updates, 0.150 and 0.178 after 4000. Why eta 1: the same 3000-update model gives 0.28
+# (eta 1) against 0.50 (eta 0) with the online U-Net. Clipping x0 to [-1, 1] as CoD does helps
+# only a lagging EMA (0.62 against 1.19) and hurts the online U-Net (0.41 against 0.28).
 # Why width 32 at quick: the first U-Net level carries every state dim at full resolution, so
 # a width below the state width (QSA 20, CW 39) is a bottleneck. Measured on cw3 hammer
 # (`python benchmarks/scripts/diffuser_loss.py --dim 16|32`, batch 32, lr 3e-4): loss after 1000 updates

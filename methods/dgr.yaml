@@ -44,7 +44,8 @@ presets:                        # the generator's CPU scaling (the learner's is 
   smoke: {strategy.generator.dim: 8, strategy.generator.dim_mults: [1, 2], strategy.generator.n_diffusion_steps: 20, strategy.generator.sampler: ddim,
           strategy.generator.ddim_stride: 10, strategy.generator.ema_start: 10, strategy.warmup_ratio: 1.0}
   quick: {strategy.generator.dim: 16, strategy.generator.n_diffusion_steps: 100, strategy.generator.sampler: ddim,
-          strategy.generator.ddim_stride: 10, strategy.generator.ema_start: 500, strategy.warmup_ratio: 1.0}
+          strategy.generator.ddim_stride: 10, strategy.generator.ema_start: 500, strategy.generator.ema_every: 1,
+          strategy.generator.ema_decay: 0.99, strategy.warmup_ratio: 1.0}   # EMA window ~100 updates (see _diffuser_learner.yaml)
 variants:                       # named variants: <name>-bc (MLP learner, t-DGR's setting), <name>-vq (QSA alignment)
   bc:
     description: "DGR (MLP behavior-cloning learner, as in t-DGR's experiments)"

@@ -108,6 +108,32 @@ def test_samplers_keep_the_inpainted_first_state():
     assert not torch.allclose(ddim, ancestral)
 
 
+def test_clip_bound_and_stochastic_ddim():
+    # clip_denoised: a bound c clips x0 to [-c, c] (True = 1, False = none); with x0 clipped and
+    # eta = 0 the sample stays inside [-c, c] (a convex combination of x0 and the guided eps
+    # would not be, so check x0 directly through _x0 on a large input)
+    x, eps = torch.full((1, H, OBS), 50.0), torch.zeros(1, H, OBS)
+    for clip, bound in ((False, None), (True, 1.0), (2.5, 2.5)):
+        diffusion = GaussianDiffusion(H, OBS, K, clip_denoised=clip)
+        x0 = diffusion._x0(x, K - 1, eps)
+        assert (x0.abs().max() > 100) if bound is None else torch.allclose(x0.abs().max(), torch.tensor(bound))
+    with pytest.raises(ValueError):
+        GaussianDiffusion(H, OBS, K, clip_denoised=-1.0)
+    # eta > 0 (CoD's DDIMSampler uses eta = 1) draws fresh noise at every step: reproducible
+    # given the generator, different from eta = 0, first state kept
+    learner = _learner()
+    _perturb(learner.unet)
+    first, returns = torch.rand(3, OBS) * 2 - 1, torch.full((3, 1), 0.9)
+    sample = lambda eta, seed: learner.diffusion.ddim_sample(  # noqa: E731
+        first, returns, 5, 1.2, generator=torch.Generator().manual_seed(seed), eta=eta)
+    assert torch.equal(sample(1.0, 0), sample(1.0, 0))
+    assert not torch.allclose(sample(1.0, 0), sample(0.0, 0))
+    assert not torch.allclose(sample(1.0, 0), sample(1.0, 1))
+    assert torch.equal(sample(1.0, 0)[:, 0], first)
+    planned = _learner(ddim_eta=1.0).plan(first, generator=torch.Generator().manual_seed(0))
+    assert torch.isfinite(planned).all() and torch.equal(planned[:, 0], first)
+
+
 def test_loss_decreases_on_a_fixed_batch():
     # two U-Net levels to keep the 100 updates quick on a busy CPU (the default three
     # levels are covered above)

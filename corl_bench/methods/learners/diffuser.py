@@ -39,6 +39,7 @@ DEFAULTS: dict = {
     "kernel_size": 5,
     "n_diffusion_steps": 200,
     "ddim_stride": 20,
+    "ddim_eta": 0.0,
     "condition_dropout": 0.25,
     "guidance_scale": 1.2,
     "returns_condition": True,
@@ -377,6 +378,18 @@ class MlpDenoiser(nn.Module):
 # --------------------------------------------------------------------------------------
 # Gaussian diffusion
 # --------------------------------------------------------------------------------------
+def _clip_bound(clip: bool | float | None) -> float:
+    """``clip_denoised`` as a bound: False/None/0 = no clipping, True = 1, a number = itself."""
+    if clip is None or clip is False:
+        return 0.0
+    if clip is True:
+        return 1.0
+    bound = float(clip)
+    if bound < 0:
+        raise ValueError(f"clip_denoised must be a bool or a bound >= 0, not {clip}")
+    return bound
+
+
 def cosine_beta_schedule(steps: int, s: float = 0.008) -> torch.Tensor:
     """Nichol & Dhariwal's cosine schedule (float64; betas clipped to 0.999)."""
     t = torch.linspace(0, steps, steps + 1, dtype=torch.float64) / steps
@@ -403,7 +416,7 @@ class GaussianDiffusion(nn.Module):
         horizon: int,
         observation_dim: int,
         n_timesteps: int = 200,
-        clip_denoised: bool = True,
+        clip_denoised: bool | float = True,
         model: nn.Module | None = None,
         own_model: bool = True,
         inpaint_first: bool = True,
@@ -419,7 +432,9 @@ class GaussianDiffusion(nn.Module):
         self.horizon = int(horizon)
         self.observation_dim = int(observation_dim)
         self.n_timesteps = int(n_timesteps)
-        self.clip_denoised = bool(clip_denoised)
+        # x0 clipped to [-c, c] at every denoising step: True = 1 (DD's [-1, 1] limits), a number = c
+        self.clip_bound = _clip_bound(clip_denoised)
+        self.clip_denoised = bool(self.clip_bound)
         if own_model or model is None:
             self.model = model
         else:
@@ -514,7 +529,7 @@ class GaussianDiffusion(nn.Module):
 
     def _x0(self, x: torch.Tensor, t: int, eps: torch.Tensor) -> torch.Tensor:
         x0 = self.sqrt_recip_alphas_cumprod[t] * x - self.sqrt_recipm1_alphas_cumprod[t] * eps
-        return x0.clamp(-1.0, 1.0) if self.clip_denoised else x0
+        return x0.clamp(-self.clip_bound, self.clip_bound) if self.clip_bound else x0
 
     # training --------------------------------------------------------------------------
     def loss(
@@ -670,7 +685,7 @@ class DiffuserLearner(nn.Module):
             horizon=int(cfg["horizon"]),
             observation_dim=self.obs_dim,
             n_timesteps=int(cfg["n_diffusion_steps"]),
-            clip_denoised=bool(cfg["clip_denoised"]),
+            clip_denoised=cfg["clip_denoised"],
             model=self.unet,
             own_model=False,
         )
@@ -732,7 +747,7 @@ class DiffuserLearner(nn.Module):
         )
         return self.diffusion.ddim_sample(
             observations, returns, int(cfg["ddim_stride"]), float(cfg["guidance_scale"]),
-            generator=generator, model=model if model is not None else self.ema_unet,
+            generator=generator, model=model if model is not None else self.ema_unet, eta=float(cfg["ddim_eta"]),
         )
 
     @torch.no_grad()

@@ -1,0 +1,172 @@
+"""Does the diffuser planner learn one task, and how many updates does it need? (a diagnostic)
+
+Trains the ``diffuser`` learner (the planner of vqcd and of every diffuser baseline, no
+continual strategy) on one task's dataset exactly as the harness samples it (state windows
+of Gaussian-normalized states, normalized returns-to-go, batch 32, fused Adam, EMA), and at
+every ``--every`` updates prints:
+
+- the mean diffusion and inverse-dynamics losses since the last report;
+- ``plan err``: RMSE (normalized units) between the planner's s_hat_{t+1} and the dataset's
+  s_{t+1} for 256 held-out dataset states, next to ``still``, the RMSE of predicting no
+  change (s_hat_{t+1} = s_t) - a planner that has learned the dynamics is well below it;
+- ``a err``: RMSE between the action from the plan (inverse dynamics of (s_t, s_hat_{t+1}))
+  and the dataset action, and ``a err (true s')``: from the dataset's own s_{t+1};
+- the task's score with the harness's evaluator (its episode seeds and references).
+
+    corl-bench data build --seq d4rl-m --preset quick
+    python benchmarks/scripts/diffuser_single_task.py --seq d4rl-m --task 0 --steps 20000 --every 2500
+
+``--json FILE`` writes every report row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from corl_bench.data import store
+from corl_bench.data.normalize import GaussianNormalizer
+from corl_bench.methods.learners.diffuser import DiffuserLearner
+from corl_bench.methods.optim import adam
+from corl_bench.protocol.evaluator import Evaluator
+from corl_bench.sequences import get_sequence
+
+
+class _Policy:
+    """The smallest object the evaluator accepts: normalize, plan, act."""
+
+    def __init__(self, learner: DiffuserLearner, normalizer: GaussianNormalizer, obs_dim: int):
+        self.learner, self.normalizer, self.obs_dim = learner, normalizer, obs_dim
+        self.generator = torch.Generator().manual_seed(0)
+
+    def begin_episodes(self, num_envs, task_id):
+        self.generator.manual_seed(0)
+
+    def observe(self, *args, **kwargs):
+        return None
+
+    def act(self, observations, task_id):
+        obs = torch.as_tensor(self.normalizer.normalize(np.asarray(observations)[:, : self.obs_dim]),
+                              dtype=torch.float32)
+        return self.learner.predict(obs, generator=self.generator).numpy()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seq", default="d4rl-m")
+    parser.add_argument("--task", type=int, default=0)
+    parser.add_argument("--dataset", default=None, help="default: the quick preset's dataset of the task")
+    parser.add_argument("--dim", type=int, default=32)
+    parser.add_argument("--horizon", type=int, default=8)
+    parser.add_argument("--diffusion-steps", type=int, default=100)
+    parser.add_argument("--stride", type=int, default=10)
+    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--steps", type=int, default=20000)
+    parser.add_argument("--every", type=int, default=2500)
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--guidance", type=float, default=1.2)
+    parser.add_argument("--target-return", type=float, default=0.95)
+    parser.add_argument("--discount", type=float, default=0.99)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--clip", type=float, default=0.0, help="clip x0 to [-c, c] while sampling (0: no clipping)")
+    parser.add_argument("--eta", type=float, default=0.0, help="DDIM eta (0: deterministic)")
+    parser.add_argument("--ema-decay", type=float, default=0.995)
+    parser.add_argument("--ema-every", type=int, default=10)
+    parser.add_argument("--ema-start", type=int, default=500)
+    parser.add_argument("--json", default=None)
+    parser.add_argument("--save", default=None, help="save the learner's state dict here at the end")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    sequence = get_sequence(args.seq)
+    task = sequence.tasks[args.task]
+    dataset_id = args.dataset or _quick_dataset(sequence, args.task)
+    data = store.load(dataset_id)
+    normalizer = GaussianNormalizer.fit(data.observations)
+    obs = normalizer.normalize(data.observations).astype(np.float32)
+    nxt = normalizer.normalize(data.next_observations).astype(np.float32)
+    ends = np.repeat(data.episode_starts + data.episode_lengths, data.episode_lengths)
+    rtg = data.returns_to_go(args.discount)
+    rtg = ((rtg - rtg.min()) / max(float(rtg.max() - rtg.min()), 1e-8)).astype(np.float32)
+    actions = data.actions.astype(np.float32)
+    config = {"horizon": args.horizon, "dim": args.dim, "n_diffusion_steps": args.diffusion_steps,
+              "ddim_stride": args.stride, "clip_denoised": args.clip, "ddim_eta": args.eta,
+              "ema_start": args.ema_start, "ema_every": args.ema_every, "ema_decay": args.ema_decay,
+              "guidance_scale": args.guidance, "target_return": args.target_return}
+    torch.manual_seed(args.seed)
+    learner = DiffuserLearner(obs.shape[1], actions.shape[1], 1, config)
+    optimizer = adam(learner.parameters(), lr=args.lr)
+    rng = np.random.default_rng(args.seed)
+    held = rng.choice(np.flatnonzero(np.arange(data.size) + 1 < ends), 256, replace=False)  # has an s_{t+1} in-episode
+    evaluator = Evaluator(sequence, episodes=args.episodes, num_envs=args.episodes, run_seed=args.seed)
+    policy = _Policy(learner, normalizer, task.obs_dim)
+    print(f"{dataset_id}: {data.size} transitions, U-Net width {args.dim}, "
+          f"{sum(p.numel() for p in learner.unet.parameters()):,} U-Net parameters", flush=True)
+    rows, diffusion, inverse, started = [], [], [], time.perf_counter()
+    for step in range(1, args.steps + 1):
+        start = rng.integers(0, data.size, args.batch)
+        index = start[:, None] + np.arange(args.horizon)
+        last = ends[start] - 1
+        valid = index < ends[start][:, None]
+        window = np.where(valid[..., None], obs[np.minimum(index, last[:, None])], nxt[last][:, None, :])
+        batch = {"window": torch.as_tensor(window), "returns": torch.as_tensor(rtg[start])[:, None],
+                 "obs": torch.as_tensor(obs[start]), "next_obs": torch.as_tensor(nxt[start]),
+                 "actions": torch.as_tensor(actions[start]), "action_mask": torch.ones(args.batch, actions.shape[1])}
+        loss = learner.loss(batch)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        learner.after_step()
+        diffusion.append(learner.last_losses["diffusion"])
+        inverse.append(learner.last_losses["inverse_dynamics"])
+        if step % args.every == 0 or step == args.steps:
+            train_s = time.perf_counter() - started
+            row = {"updates": step, "diffusion": float(np.mean(diffusion)), "inverse": float(np.mean(inverse)),
+                   **_plan_errors(learner, obs[held], obs[held + 1], actions[held])}
+            eval_started = time.perf_counter()
+            score = evaluator.evaluate_task(policy, task)
+            row.update(score=score.score, mean_return=score.mean_return, train_s=train_s,
+                       eval_s=time.perf_counter() - eval_started)
+            rows.append(row)
+            print(f"{step:6d} updates  diffusion {row['diffusion']:.3f}  inverse {row['inverse']:.4f}  "
+                  f"plan err {row['plan_err']:.3f} (still {row['still_err']:.3f})  a err {row['action_err']:.3f} "
+                  f"(true s' {row['action_err_true_next']:.3f})  score {score.score:.3f} "
+                  f"(return {score.mean_return:.0f})  [{train_s:.0f} s train, {row['eval_s']:.0f} s eval]", flush=True)
+            diffusion, inverse = [], []
+            started += time.perf_counter() - eval_started  # train_s counts training only
+    evaluator.close()
+    if args.save:
+        torch.save({"state_dict": learner.state_dict(), "config": config, "obs_dim": obs.shape[1],
+                    "act_dim": actions.shape[1], "dataset": dataset_id}, args.save)
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump({"args": vars(args), "dataset": dataset_id, "rows": rows}, handle, indent=1)
+
+
+@torch.no_grad()
+def _plan_errors(learner: DiffuserLearner, states, next_states, actions) -> dict:
+    s, s1 = torch.as_tensor(states), torch.as_tensor(next_states)
+    planned = learner.plan(s, generator=torch.Generator().manual_seed(1))[:, 1]
+    from_plan = learner.inverse_dynamics(torch.cat([s, planned], dim=-1)).clamp(-1, 1)
+    from_true = learner.inverse_dynamics(torch.cat([s, s1], dim=-1)).clamp(-1, 1)
+    a = torch.as_tensor(actions)
+    rmse = lambda x, y: float(((x - y) ** 2).mean().sqrt())  # noqa: E731
+    return {"plan_err": rmse(planned, s1), "still_err": rmse(s, s1), "action_err": rmse(from_plan, a),
+            "action_err_true_next": rmse(from_true, a)}
+
+
+def _quick_dataset(sequence, index: int) -> str:
+    from corl_bench.data.builders import default_quality, task_dataset_id
+    from corl_bench.presets import get_preset
+
+    task = sequence.tasks[index]
+    return task_dataset_id(task, task.quality or default_quality(sequence), get_preset("quick")["run"])
+
+
+if __name__ == "__main__":
+    main()
