@@ -13,7 +13,7 @@ learner:
   condition_dropout: 0.25       # VQ-CD Table 3 / Decision Diffuser: classifier-free guidance dropout
   guidance_scale: 1.2           # VQ-CD Table 3: w = 1.2
   returns_condition: true       # VQ-CD: conditioned on the normalized return
-  clip_denoised: false          # corl-bench: no clipping (a number c clips x0 to [-c, c]); CoD clips x0 and x to [-1, 1] although its states are Gaussian-normalized, which cuts 36% of Hopper's values
+  clip_denoised: auto           # corl-bench: x0 clipped to the aligned space's bound where it has one (QSA: [-1, 1], see below), else not; false / true (= 1) / a number c = [-c, c]
   discount: 0.99                # VQ-CD paper: discounted returns-to-go, gamma 0.99 (CoD code: 1.0, undiscounted)
   target_return: 0.95           # VQ-CD Table 3 and CoD code (the paper's Algorithm 2 says 0.8)
   ema_decay: 0.995              # CoD: EMA 0.995 ...
@@ -43,3 +43,9 @@ presets:                        # how the diffuser scales on a CPU; steps, data 
 # (`python benchmarks/scripts/diffuser_loss.py --dim 16|32`, batch 32, lr 3e-4): loss after 1000 updates
 # 0.789 at width 16 and 0.669 at width 32, at about the same time per update on this CPU
 # (Python overhead dominates both).
+# Why clip_denoised auto: Decision Diffuser clips x0 to [-1, 1], the range of its min-max
+# normalizer. Gaussian-normalized states have no such range, and CoD's clip to [-1, 1] cuts 36%
+# of Hopper's values: on raw Hopper states clipping x0 at 1 raised the 3000-update online
+# U-Net's plan error from 0.28 to 0.41 (eta 1). QSA's states z_q / rho lie in [-1, 1] by
+# construction (codebook norms <= rho): there the clip is DD's rule and it matters, plan error
+# after 1500 updates 0.60 with it against 4.43 without (the states' step is 0.038).

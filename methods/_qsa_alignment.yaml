@@ -14,6 +14,8 @@ alignment:
   batch_size: 256               # corl-bench: not stated for QSA; the learner's default scale
   steps: null                   # corl-bench: null = steps_ratio x run.steps_per_task
   steps_ratio: 0.5              # corl-bench: not stated; QSA's VQ loss needs thousands of steps to settle
+  aligned_states: quantized     # VQ-CD: the planner diffuses the quantized states z_q; `encoded` = the encoder's z_e (an ablation)
+  standardize_states: false     # corl-bench: state latents standardized per task (else divided by rho); see below
   codebook_init: data           # corl-bench: entries from the first batch's encodings (more codes used than U(-1/512, 1/512))
 presets:
   smoke: {alignment.num_codes: 16, alignment.hidden: 32}

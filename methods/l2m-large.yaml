@@ -10,4 +10,4 @@ learner:
   hidden: 792                   # corl-bench: matches vqcd's 59.8M at the paper preset (L2M: 768)
 presets:
   smoke: {learner.layers: 1, learner.heads: 2, learner.hidden: 98, strategy.pool_size: 4, strategy.rank: 2}
-  quick: {learner.layers: 2, learner.heads: 4, learner.hidden: 340, strategy.pool_size: 10}
+  quick: {learner.layers: 2, learner.heads: 4, learner.hidden: 340, strategy.pool_size: 10, learner.batch_size: 64}

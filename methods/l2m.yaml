@@ -44,10 +44,12 @@ overrides:
   d4rl-fr: *d4rl_targets
 presets:
   smoke: {learner.layers: 1, learner.heads: 2, learner.hidden: 32, strategy.pool_size: 4, strategy.rank: 2}
-  quick: {learner.layers: 2, learner.heads: 4, learner.hidden: 128, strategy.pool_size: 10}
+  quick: {learner.layers: 2, learner.heads: 4, learner.hidden: 128, strategy.pool_size: 10,
+          learner.batch_size: 64}   # CPU budget: on d4rl-m (9 tokens x 5 steps) a batch-256 update costs ~0.6 s on 2 cores
 deviations:
   - "backbone first-task: without pre-training data the backbone is trained on the first task and then frozen; L2M pre-trains it for 1M steps on tasks outside the sequence"
   - "no learning-rate warmup/cosine schedule in the continual phase"
+  - "quick preset: 2 layers x 128, pool 10, batch 64 (L2M: 6 x 768, pool 30, batch 256) to fit the CPU budget"
   - "the feed-forward modulation follows L2M's code (from the up-projection's output), not textbook LoRA"
 search_space:
   learner.lr: {type: float, low: 3.0e-5, high: 3.0e-4, log: true}      # around L2M's 1e-4

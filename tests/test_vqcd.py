@@ -147,3 +147,41 @@ def test_parameter_count_is_reported(d4rl_run):
     _, method, _ = d4rl_run
     footprint = method.footprint()
     assert footprint.parameters > footprint.trainable_parameters > 0  # per-task copies are counted
+
+
+def test_standardized_aligned_states_have_unit_scale_from_their_own_task():
+    """alignment.standardize_states: each task's state latents are standardized with its own
+    encoded data (fitted in its phase), later tasks leave earlier statistics alone, and a
+    checkpoint round trip keeps them."""
+    torch.set_num_threads(1)
+    sequence, method = _method("d4rl-m", ["alignment.standardize_states=true"])
+    data = [_synthetic(t, episodes=6) for t in sequence.tasks]
+    _learn(method, sequence, 0, data)
+    alignment = method.alignment
+    first = alignment.latent_normalizers[0].state_dict()
+    aligned = alignment.observations(data[0].observations, 0)
+    assert np.allclose(aligned.mean(0), 0.0, atol=1e-4)
+    spread = aligned.std(0)
+    assert np.all((np.abs(spread - 1.0) < 1e-3) | (spread < 1e-6))  # constant latents stay constant
+    _learn(method, sequence, 1, data)
+    assert set(alignment.latent_normalizers) == {0, 1}
+    for key, value in first.items():
+        np.testing.assert_array_equal(value, alignment.latent_normalizers[0].state_dict()[key])
+    _, restored = _method("d4rl-m", ["alignment.standardize_states=true"])
+    restored.alignment.load_state_dict(alignment.state_dict())
+    np.testing.assert_array_equal(restored.alignment.observations(data[1].observations[:4], 1),
+                                  alignment.observations(data[1].observations[:4], 1))
+
+
+@pytest.mark.parametrize("method_name, extra, bound", [
+    ("vqcd", [], 1.0),                                         # z_q / rho lies in [-1, 1]
+    ("vqcd", ["alignment.standardize_states=true"], 0.0),      # standardized latents are unbounded
+    ("vqcd", ["alignment.aligned_states=encoded"], 0.0),       # so are pre-quantization latents
+    ("l2", [], 0.0),                                           # Gaussian-normalized padded states
+])
+def test_clip_denoised_auto_follows_the_aligned_space(method_name, extra, bound):
+    sequence = get_sequence("d4rl-m")
+    config = resolve_config(method_name, sequence, "smoke", extra)
+    assert config["learner"]["clip_denoised"] == "auto"
+    method = create_method(config, sequence, seed=0)
+    assert method.strategy.learner_for(0).diffusion.clip_bound == bound

@@ -36,11 +36,58 @@ from corl_bench.protocol.evaluator import Evaluator
 from corl_bench.sequences import get_sequence
 
 
-class _Policy:
-    """The smallest object the evaluator accepts: normalize, plan, act."""
+class _Normalized:
+    """The planner's space without alignment: Gaussian-normalized states, raw actions."""
 
-    def __init__(self, learner: DiffuserLearner, normalizer: GaussianNormalizer, obs_dim: int):
-        self.learner, self.normalizer, self.obs_dim = learner, normalizer, obs_dim
+    def __init__(self, normalizer: GaussianNormalizer):
+        self.normalizer = normalizer
+
+    def observations(self, observations):
+        return self.normalizer.normalize(observations).astype(np.float32)
+
+    def actions(self, actions):
+        return np.asarray(actions, dtype=np.float32)
+
+    def decode_actions(self, actions):
+        return actions
+
+
+class _Aligned:
+    """QSA's aligned space of one task (the harness's VQAlignment)."""
+
+    def __init__(self, alignment, task_index: int):
+        self.alignment, self.task_index = alignment, task_index
+
+    def observations(self, observations):
+        return self.alignment.observations(observations, self.task_index)
+
+    def actions(self, actions):
+        return self.alignment.actions(actions, self.task_index)[0]
+
+    def decode_actions(self, actions):
+        return self.alignment.decode_actions(actions, self.task_index)
+
+
+def _fit_qsa(sequence, task, data, args) -> _Aligned:
+    from corl_bench.config import resolve_config
+    from corl_bench.methods.align import VQAlignment
+    from corl_bench.protocol.guard import TaskData
+
+    config = resolve_config("vqcd", sequence, "quick")["alignment"]
+    alignment = VQAlignment(sequence, {**config, "seed": args.seed, "_steps_per_task": 2000,
+                                       "standardize_states": args.align == "vq-standardized",
+                                       "aligned_states": "encoded" if args.align == "vq-encoded" else "quantized"})
+    started = time.perf_counter()
+    alignment.fit(task, TaskData([task], [data], phase=0))
+    print(f"QSA fitted in {time.perf_counter() - started:.0f} s", flush=True)
+    return _Aligned(alignment, task.index)
+
+
+class _Policy:
+    """The smallest object the evaluator accepts: align, plan, act."""
+
+    def __init__(self, learner: DiffuserLearner, space, obs_dim: int):
+        self.learner, self.space, self.obs_dim = learner, space, obs_dim
         self.generator = torch.Generator().manual_seed(0)
 
     def begin_episodes(self, num_envs, task_id):
@@ -50,9 +97,8 @@ class _Policy:
         return None
 
     def act(self, observations, task_id):
-        obs = torch.as_tensor(self.normalizer.normalize(np.asarray(observations)[:, : self.obs_dim]),
-                              dtype=torch.float32)
-        return self.learner.predict(obs, generator=self.generator).numpy()
+        obs = torch.as_tensor(self.space.observations(np.asarray(observations)[:, : self.obs_dim]))
+        return self.space.decode_actions(self.learner.predict(obs, generator=self.generator).numpy())
 
 
 def main() -> None:
@@ -78,6 +124,9 @@ def main() -> None:
     parser.add_argument("--ema-decay", type=float, default=0.995)
     parser.add_argument("--ema-every", type=int, default=10)
     parser.add_argument("--ema-start", type=int, default=500)
+    parser.add_argument("--align", choices=["none", "vq", "vq-standardized", "vq-encoded"], default="none",
+                        help="plan in QSA's aligned space (fitted on the task as vqcd does; -standardized: "
+                             "alignment.standardize_states)")
     parser.add_argument("--json", default=None)
     parser.add_argument("--save", default=None, help="save the learner's state dict here at the end")
     args = parser.parse_args()
@@ -87,13 +136,16 @@ def main() -> None:
     task = sequence.tasks[args.task]
     dataset_id = args.dataset or _quick_dataset(sequence, args.task)
     data = store.load(dataset_id)
-    normalizer = GaussianNormalizer.fit(data.observations)
-    obs = normalizer.normalize(data.observations).astype(np.float32)
-    nxt = normalizer.normalize(data.next_observations).astype(np.float32)
+    if args.align == "none":
+        space = _Normalized(GaussianNormalizer.fit(data.observations))
+    else:
+        space = _fit_qsa(sequence, task, data, args)
+    obs = space.observations(data.observations)
+    nxt = space.observations(data.next_observations)
     ends = np.repeat(data.episode_starts + data.episode_lengths, data.episode_lengths)
     rtg = data.returns_to_go(args.discount)
     rtg = ((rtg - rtg.min()) / max(float(rtg.max() - rtg.min()), 1e-8)).astype(np.float32)
-    actions = data.actions.astype(np.float32)
+    actions = space.actions(data.actions)
     config = {"horizon": args.horizon, "dim": args.dim, "n_diffusion_steps": args.diffusion_steps,
               "ddim_stride": args.stride, "clip_denoised": args.clip, "ddim_eta": args.eta,
               "ema_start": args.ema_start, "ema_every": args.ema_every, "ema_decay": args.ema_decay,
@@ -104,7 +156,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     held = rng.choice(np.flatnonzero(np.arange(data.size) + 1 < ends), 256, replace=False)  # has an s_{t+1} in-episode
     evaluator = Evaluator(sequence, episodes=args.episodes, num_envs=args.episodes, run_seed=args.seed)
-    policy = _Policy(learner, normalizer, task.obs_dim)
+    policy = _Policy(learner, space, task.obs_dim)
     print(f"{dataset_id}: {data.size} transitions, U-Net width {args.dim}, "
           f"{sum(p.numel() for p in learner.unet.parameters()):,} U-Net parameters", flush=True)
     rows, diffusion, inverse, started = [], [], [], time.perf_counter()

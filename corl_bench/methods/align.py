@@ -43,6 +43,12 @@ class Alignment:
         raise NotImplementedError
 
     @property
+    def state_bound(self) -> float | None:
+        """c when every aligned state lies in [-c, c] by construction (None: unbounded, e.g.
+        Gaussian-normalized states); a learner's ``clip_denoised: auto`` clips to it."""
+        return None
+
+    @property
     def act_dim(self) -> int:
         raise NotImplementedError
 
@@ -146,8 +152,14 @@ class PadAlignment(Alignment):
 
 class VQAlignment(Alignment):
     """QSA (VQ-CD): per-task VQ encoders map every task's states and actions to shared
-    latent spaces; trained inside the task's phase on its data only. Latents are divided by
-    the codebook norm bound rho, so the learner sees values in [-1, 1]."""
+    latent spaces; trained inside the task's phase on its data only.
+
+    The learner sees the latents divided by the codebook norm bound rho (values in [-1, 1]).
+    With ``standardize_states`` the state latents (std ~0.14 on Hopper after the division)
+    are instead standardized per task and latent dimension with statistics of the task's own
+    encoded states, fitted right after its QSA in its phase: the planner then diffuses
+    unit-variance states, as it does without alignment. Action latents stay divided by rho
+    (they are regression targets in [-1, 1], which the learners clip to)."""
 
     name = "vq"
 
@@ -157,10 +169,21 @@ class VQAlignment(Alignment):
 
         self.qsa = QSA.from_config({k: v for k, v in config.items() if k in DEFAULT_CONFIG and k != "steps"})
         self.rho = float(config.get("rho", 3.0))
+        self.standardize = bool(config.get("standardize_states", False))
+        self.state_code = str(config.get("aligned_states", "quantized"))
+        if self.state_code not in ("quantized", "encoded"):
+            raise UsageError(f"alignment.aligned_states must be quantized or encoded, not {self.state_code}")
+        self.latent_normalizers: dict[int, GaussianNormalizer] = {}
 
     @property
     def obs_dim(self) -> int:
         return self.qsa.aligned_obs_dim
+
+    @property
+    def state_bound(self) -> float | None:
+        """Codebook vectors have norm <= rho, so every coordinate of z_q / rho is in [-1, 1]
+        (not so for standardized or pre-quantization latents)."""
+        return 1.0 if not self.standardize and self.state_code == "quantized" else None
 
     @property
     def act_dim(self) -> int:
@@ -180,6 +203,10 @@ class VQAlignment(Alignment):
             self.config.get("steps_ratio", 0.2)))))
         self.last_fit = self.qsa.fit_task(task.index, sample, steps=steps,
                                           generator=torch.Generator().manual_seed(seed))
+        if self.standardize:
+            observations = self._normalized(data.arrays(position)["observations"], task.index)
+            self.latent_normalizers[task.index] = GaussianNormalizer.fit(_numpy(self.qsa.encode_state(
+                task.index, observations, quantize=self.state_code == "quantized")))
 
     def _fitted(self, task_id: int) -> bool:
         return self.qsa.has_task(task_id) and bool(self.qsa.fitted[task_id])
@@ -195,14 +222,13 @@ class VQAlignment(Alignment):
         flat = normalized.reshape(-1, normalized.shape[-1])
         if not self._fitted(task_id):  # unseen task: no encoder yet
             return np.zeros((*normalized.shape[:-1], self.obs_dim), dtype=np.float32)
-        latent = self.qsa.encode_state(task_id, flat)
-        latent = latent.cpu().numpy() if isinstance(latent, torch.Tensor) else np.asarray(latent)
-        return (latent / self.rho).reshape(*normalized.shape[:-1], self.obs_dim).astype(np.float32)
+        latent = _numpy(self.qsa.encode_state(task_id, flat, quantize=self.state_code == "quantized"))
+        latent = self.latent_normalizers[task_id].normalize(latent) if self.standardize else latent / self.rho
+        return latent.reshape(*normalized.shape[:-1], self.obs_dim).astype(np.float32)
 
     def actions(self, actions, task_id):
         task_id = self._require(task_id)
-        latent = self.qsa.encode_action(task_id, np.asarray(actions, dtype=np.float32))
-        latent = latent.cpu().numpy() if isinstance(latent, torch.Tensor) else np.asarray(latent)
+        latent = _numpy(self.qsa.encode_action(task_id, np.asarray(actions, dtype=np.float32)))
         latent = (latent / self.rho).astype(np.float32)
         return latent, np.ones_like(latent)
 
@@ -210,18 +236,24 @@ class VQAlignment(Alignment):
         task_id = self._require(task_id)
         if not self._fitted(task_id):
             return np.zeros((len(aligned), self.sequence.tasks[task_id].act_dim), dtype=np.float32)
-        decoded = self.qsa.decode_action(task_id, np.asarray(aligned, dtype=np.float32) * self.rho)
-        return decoded.cpu().numpy() if isinstance(decoded, torch.Tensor) else np.asarray(decoded)
+        return _numpy(self.qsa.decode_action(task_id, np.asarray(aligned, dtype=np.float32) * self.rho))
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "qsa": self.qsa.state_dict()}
+        latent = {k: n.state_dict() for k, n in self.latent_normalizers.items()}
+        return {**super().state_dict(), "qsa": self.qsa.state_dict(), "latent_normalizers": latent}
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         self.qsa.load_state_dict(state["qsa"])
+        self.latent_normalizers = {k: GaussianNormalizer.from_state(n)
+                                   for k, n in state.get("latent_normalizers", {}).items()}
 
     def parameters(self) -> int:
         return int(self.qsa.parameter_count())
+
+
+def _numpy(values) -> np.ndarray:
+    return values.detach().cpu().numpy() if isinstance(values, torch.Tensor) else np.asarray(values)
 
 
 ALIGNMENTS = {"none": NoAlignment, "pad": PadAlignment, "vq": VQAlignment}

@@ -531,8 +531,11 @@ class QSA(nn.Module):
             return out.detach().cpu().numpy().astype(np.float32, copy=False)
         return out
 
-    def encode_state(self, task_index: int, states):
-        """Aligned states: exact codebook rows, ``(..., aligned_obs_dim)``."""
+    def encode_state(self, task_index: int, states, quantize: bool = True):
+        """Aligned states: exact codebook rows, ``(..., aligned_obs_dim)``; with
+        ``quantize=False`` the encoder's output before snapping (z_e)."""
+        if not quantize:
+            return self._apply(task_index, states, lambda m, s: m.state_encoder(s))
         return self._apply(task_index, states, lambda m, s: m.state_vq.quantize(m.state_encoder(s)))
 
     def encode_action(self, task_index: int, actions):

@@ -384,6 +384,9 @@ def _clip_bound(clip: bool | float | None) -> float:
         return 0.0
     if clip is True:
         return 1.0
+    if isinstance(clip, str):
+        raise ValueError(f"clip_denoised '{clip}': 'auto' is resolved by the method from its alignment; "
+                         "a learner needs a bool or a number")
     bound = float(clip)
     if bound < 0:
         raise ValueError(f"clip_denoised must be a bool or a bound >= 0, not {clip}")
