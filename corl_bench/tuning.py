@@ -149,7 +149,10 @@ def _open_study(study_name: str, storage: str | None, sampler_seed: int):
     study = optuna.create_study(
         study_name=study_name, storage=backend, direction="maximize", load_if_exists=True,
         sampler=optuna.samplers.TPESampler(seed=sampler_seed),
-        pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0),
+        # no pruning on the first task's score: before a second task a continual strategy's
+        # hyperparameters (a penalty's coefficient, a memory's size) have had no effect, so
+        # ranking on it prunes on learning-rate luck and noise
+        pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=1),
     )
     return study, where
 
