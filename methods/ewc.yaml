@@ -32,3 +32,20 @@ variants:                       # named variants: <name>-bc (MLP learner), <name
 search_space:                   # Optuna ranges (fairness issue): around CW's coefficient
   strategy.coefficient: {type: float, low: 10.0, high: 1.0e+5, log: true}
   learner.lr: {type: float, low: 1.0e-4, high: 1.0e-3, log: true}
+tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
+  ewc-bc@d4rl-m:
+    corl_bench: 0.1.0
+    date: '2026-12-13'
+    objective: 0.10066146475059312
+    param_budget: null
+    preset: quick
+    storage: results/tuning/ewc-bc-d4rl-m-quick-s0.journal
+    study: ewc-bc-d4rl-m-quick-s0
+    trial: 7
+    trials: 10
+    tuning_seeds:
+    - 10000
+    values:
+      learner.lr: 0.00012221634728708963
+      strategy.coefficient: 19.237305096546496
+    workers: 1

@@ -32,3 +32,20 @@ variants:                       # named variants: <name>-bc (MLP learner), <name
 search_space:                   # Optuna ranges (fairness issue): around CW's coefficient
   strategy.coefficient: {type: float, low: 100.0, high: 1.0e+6, log: true}
   learner.lr: {type: float, low: 1.0e-4, high: 1.0e-3, log: true}
+tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
+  l2-bc@d4rl-m:
+    corl_bench: 0.1.0
+    date: '2026-12-13'
+    objective: 0.11445455738497991
+    param_budget: null
+    preset: quick
+    storage: results/tuning/l2-bc-d4rl-m-quick-s0.journal
+    study: l2-bc-d4rl-m-quick-s0
+    trial: 5
+    trials: 10
+    tuning_seeds:
+    - 10000
+    values:
+      learner.lr: 0.00033798304921413416
+      strategy.coefficient: 146858.8598920083
+    workers: 1
