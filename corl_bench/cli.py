@@ -294,15 +294,12 @@ def _cmd_data(args) -> int:
     return 0
 
 
-BEHAVIOR_ENVS = {"Hopper-v5": "Hopper-v5", "Walker2d-v5": "Walker2d-v5", "HalfCheetah-v5": "HalfCheetah-v5",
-                 "AntDirGoalConditioned-v0": "corl_bench/AntDirGoalConditioned-v0"}
-
-
 def _behavior(args) -> int:
+    from corl_bench.data.behavior import BEHAVIOR_RECIPES
     from corl_bench.paths import cache_root
 
-    if args.env not in BEHAVIOR_ENVS:
-        raise unknown_choice("behavior env", args.env, list(BEHAVIOR_ENVS))
+    if args.env not in BEHAVIOR_RECIPES:
+        raise unknown_choice("behavior env", args.env, list(BEHAVIOR_RECIPES))
     work_dir = args.work_dir or cache_root() / "behavior" / args.env
     if args.data_command == "train-behavior":
         import torch
@@ -310,8 +307,11 @@ def _behavior(args) -> int:
         from corl_bench.data.behavior import train_behavior
 
         torch.set_num_threads(1)  # SAC's 256x256 updates: one thread is fastest here
-        train_behavior(BEHAVIOR_ENVS[args.env], args.steps, work_dir, seed=args.seed,
-                       snapshot_every=args.snapshot_every, progress=True)
+        recipe = BEHAVIOR_RECIPES[args.env]
+        train_behavior(recipe["env_id"], args.steps, work_dir, seed=args.seed,
+                       snapshot_every=args.snapshot_every, progress=True,
+                       sac_kwargs=recipe.get("sac_kwargs"), eval_env_id=recipe.get("eval_env_id"),
+                       obs_transform=recipe.get("obs_transform"))
         print(f"snapshots: {work_dir / 'snapshots'}")
         return 0
     from corl_bench.data.mujoco_builder import export_behavior

@@ -1,4 +1,4 @@
-"""Ant-dir env: PEARL reward and termination, registration, goal-conditioned wrapper."""
+"""Ant-dir env: PEARL reward and termination, registration, goal-conditioned wrapper, goal frame."""
 
 from __future__ import annotations
 
@@ -15,7 +15,9 @@ from corl_bench.envs.antdir import (
     ANTDIR_ANGLES,
     AntDirEnv,
     AntDirGoalConditioned,
+    AntDirGoalFrame,
     goal_features,
+    goal_frame_observation,
     register_envs,
 )
 
@@ -153,3 +155,90 @@ def test_goal_conditioned_wrapper():
     obs, _ = fixed.reset(options={"angle": 1.5})
     assert fixed.goal_angle == 1.5
     np.testing.assert_allclose(obs[-2:], goal_features(1.5))
+
+
+def _yaw_quaternion(angle):
+    return np.array([math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)])
+
+
+def _turned_state(qpos, qvel, angle):
+    """The MuJoCo state turned by ``angle`` about z (positions, orientation, world velocity)."""
+    c, s = math.cos(angle), math.sin(angle)
+    qpos, qvel = qpos.copy(), qvel.copy()
+    qpos[:2] = [c * qpos[0] - s * qpos[1], s * qpos[0] + c * qpos[1]]
+    quat = np.empty(4)
+    mujoco.mju_mulQuat(quat, _yaw_quaternion(angle), qpos[3:7])
+    qpos[3:7] = quat
+    qvel[:2] = [c * qvel[0] - s * qvel[1], s * qvel[0] + c * qvel[1]]
+    return qpos, qvel
+
+
+def test_goal_frame_is_a_symmetry_of_the_ant():
+    """Goal theta from a state is goal 0 from that state turned by -theta: the goal-frame
+    observations agree, and so do the rewards (the contact cost clips world-frame force
+    components, so it is not exactly turn-invariant; it weighs 0.5e-3)."""
+    theta = 2.3
+    rng = np.random.default_rng(0)
+    here, there = AntDirEnv(angle=theta), AntDirEnv(angle=0.0)
+    obs, _ = here.reset(seed=3)
+    there.reset(seed=4)
+    for _ in range(5):
+        obs, *_ = here.step(rng.uniform(-1, 1, 8))
+    there.set_state(*_turned_state(here.data.qpos, here.data.qvel, -theta))
+    np.testing.assert_allclose(goal_frame_observation(obs, theta), goal_frame_observation(there._get_obs(), 0.0),
+                               atol=1e-12)
+    for _ in range(20):
+        action = rng.uniform(-1, 1, 8)
+        obs, reward, *_, info = here.step(action)
+        obs_there, reward_there, *_, info_there = there.step(action)
+        np.testing.assert_allclose(goal_frame_observation(obs, theta), goal_frame_observation(obs_there, 0.0),
+                                   atol=1e-9)
+        assert info["forward_reward"] == pytest.approx(info_there["forward_reward"], abs=1e-9)
+        assert reward == pytest.approx(reward_there, abs=2e-3)
+    here.close()
+    there.close()
+
+
+def test_goal_frame_observation_turns_quaternion_and_velocity():
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(7, 27))
+    angles = rng.uniform(0.0, 2 * math.pi, 7)
+    turned = goal_frame_observation(obs, angles)
+    for o, t, angle in zip(obs, turned, angles):
+        quat = np.empty(4)
+        mujoco.mju_mulQuat(quat, _yaw_quaternion(-angle), o[1:5])
+        quat *= np.sign(quat[0])  # w >= 0
+        np.testing.assert_allclose(t[1:5], quat, atol=1e-12)
+        c, s = math.cos(-angle), math.sin(-angle)
+        np.testing.assert_allclose(t[13:15], [c * o[13] - s * o[14], s * o[13] + c * o[14]], atol=1e-12)
+        unchanged = np.r_[0, 5:13, 15:27]
+        np.testing.assert_array_equal(t[unchanged], o[unchanged])
+    np.testing.assert_allclose(goal_frame_observation(obs[0], angles[0]), turned[0])
+    # goal angle and angle + 2 pi: one observation (the quaternion's sign is fixed)
+    np.testing.assert_allclose(goal_frame_observation(obs, angles + 2 * math.pi), turned, atol=1e-12)
+    # a velocity along the goal becomes a velocity along +x
+    along = np.zeros(27)
+    along[1], along[13:15] = 1.0, [math.cos(1.0), math.sin(1.0)]
+    np.testing.assert_allclose(goal_frame_observation(along, 1.0)[13:15], [1.0, 0.0], atol=1e-12)
+
+
+def test_goal_frame_env_matches_the_goal_conditioned_env():
+    register_envs()
+    framed = gym.make("corl_bench/AntDirGoalFrame-v0")
+    conditioned = gym.make("corl_bench/AntDirGoalConditioned-v0")
+    assert framed.observation_space.shape == (27,)
+    obs_f, _ = framed.reset(seed=11)
+    obs_c, _ = conditioned.reset(seed=11)
+    angle = framed.unwrapped.goal_angle
+    assert angle == conditioned.unwrapped.goal_angle
+    np.testing.assert_array_equal(obs_f, goal_frame_observation(obs_c[:27], angle))
+    for _ in range(3):
+        obs_f, r_f, *_ = framed.step(ACTION)
+        obs_c, r_c, *_ = conditioned.step(ACTION)
+        assert r_f == r_c
+        np.testing.assert_array_equal(obs_f, goal_frame_observation(obs_c[:27], angle))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(AntDirGoalFrame(), skip_render_check=True)
+    framed.close()
+    conditioned.close()

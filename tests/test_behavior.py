@@ -12,6 +12,8 @@ import pytest
 import torch
 
 from corl_bench.data.behavior import (
+    BEHAVIOR_RECIPES,
+    OBS_TRANSFORMS,
     SNAPSHOT_FORMAT,
     BehaviorActor,
     load_behavior_policy,
@@ -201,3 +203,68 @@ def test_replay_check_reads_the_runs_buffer_in_collection_order(full_run):
     model = SAC.load(sorted((full_run / "resume").glob("model_step_*.zip"))[-1])
     monitored = [e["r"] for e in model.ep_info_buffer]  # the last (up to 100) episodes
     np.testing.assert_allclose(returns[-len(monitored):], monitored, rtol=1e-4, atol=1e-3)
+
+
+def test_goal_frame_actor_trains_in_one_env_and_acts_in_another(tmp_path):
+    """Ant-dir's recipe: SAC learns on the goal-frame observation (27-d), the snapshot is an
+    actor of the goal-conditioned observation (29-d) that turns it itself, is evaluated
+    there, and acts as SB3's model does on the turned observation, without SB3."""
+    sb3 = pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+
+    from corl_bench.envs.antdir import goal_frame_observation
+
+    recipe = BEHAVIOR_RECIPES["AntDirGoalConditioned-v0"]
+    kwargs = {k: recipe[k] for k in ("eval_env_id", "obs_transform")}
+    sac = {**SAC_KW, **recipe["sac_kwargs"], "learning_starts": 50, "buffer_size": 1_000}
+    train_behavior(recipe["env_id"], 200, tmp_path, seed=0, snapshot_every=100, eval_episodes=1,
+                   progress=False, sac_kwargs=sac, **kwargs)
+    meta = json.loads((tmp_path / "snapshots" / "step_200.json").read_text())
+    assert meta["env_id"] == "corl_bench/AntDirGoalConditioned-v0"
+    assert meta["train_env_id"] == "corl_bench/AntDirGoalFrame-v0"
+    assert meta["obs_transform"] == "antdir_goal_frame" and meta["obs_dim"] == 29
+    assert meta["sac_hyperparameters"]["ent_coef"] == "auto_0.1"
+    actor = load_behavior_policy(tmp_path / "snapshots" / "step_200.pt")
+    assert actor.latent_pi[0].in_features == 27
+    model = sb3.SAC.load(resume_checkpoint(tmp_path)["model_path"], device="cpu")
+    env = gym.make(meta["env_id"])
+    obs = np.stack([env.reset(seed=s)[0] for s in range(4)] + [env.step(np.zeros(8))[0]])
+    angles = np.arctan2(obs[:, 28], obs[:, 27])
+    expected, _ = model.predict(goal_frame_observation(obs[:, :27], angles).astype(np.float32),
+                                deterministic=True)
+    np.testing.assert_allclose(actor.act(obs, deterministic=True), expected, atol=1e-5, rtol=0)
+    env.close()
+    # the run's settings are part of it: resuming without the transform is another run
+    with pytest.raises(ValueError, match="different run"):
+        train_behavior(recipe["env_id"], 300, tmp_path, seed=0, snapshot_every=100, eval_episodes=1,
+                       progress=False, sac_kwargs=sac)
+    code = (
+        "import sys; sys.modules['stable_baselines3'] = None\n"
+        "import numpy as np\n"
+        "from corl_bench.data.behavior import load_behavior_policy\n"
+        f"a = load_behavior_policy({str(tmp_path / 'snapshots' / 'step_200.pt')!r})\n"
+        "print(a.act(np.zeros((2, 29)), deterministic=True).shape)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(2, 8)"
+
+
+def test_obs_transform_is_checked():
+    with pytest.raises(ValueError, match="unknown obs_transform"):
+        BehaviorActor(29, 8, obs_transform="nope")
+    with pytest.raises(ValueError, match="takes 29-d"):
+        BehaviorActor(27, 8, obs_transform="antdir_goal_frame")
+    assert OBS_TRANSFORMS["antdir_goal_frame"][:2] == (29, 27)
+
+
+def test_antdir_goal_frame_transform_matches_the_env():
+    from corl_bench.envs.antdir import goal_frame_observation
+
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(16, 27))
+    angles = rng.uniform(0.0, 2 * np.pi, 16)
+    angles[:2] = [0.0, 2 * np.pi - 1e-9]
+    obs = np.concatenate([base, np.cos(angles)[:, None], np.sin(angles)[:, None]], axis=1)
+    turned = OBS_TRANSFORMS["antdir_goal_frame"][2](torch.as_tensor(obs)).numpy()
+    np.testing.assert_allclose(turned, goal_frame_observation(base, angles), atol=1e-6)

@@ -54,6 +54,30 @@ LOG_EVERY = 2_000  # env steps between progress lines
 # behavior runs start learning after 10k uniform-random steps (as RL Zoo's MuJoCo settings).
 DEFAULT_SAC_KWARGS: dict[str, Any] = {"learning_starts": 10_000, "device": "cpu", "verbose": 0}
 
+# How `corl-bench data train-behavior NAME` trains each shipped behavior policy: the SB3
+# SAC run's env (``env_id``), and optionally the env its actor is evaluated and shipped for
+# (``eval_env_id``), the fixed observation map between them (``obs_transform``) and SAC
+# settings over DEFAULT_SAC_KWARGS (``sac_kwargs``); the keyword arguments of train_behavior.
+BEHAVIOR_RECIPES: dict[str, dict[str, Any]] = {
+    "Hopper-v5": {"env_id": "Hopper-v5"},
+    "Walker2d-v5": {"env_id": "Walker2d-v5"},
+    "HalfCheetah-v5": {"env_id": "HalfCheetah-v5"},
+    # One policy for every goal direction: SAC trains in the goal's frame (the world turned
+    # so that the goal is +x; exact, the Ant and PEARL's reward are invariant under turning
+    # about z), i.e. on one task, "run along +x" from a random heading; the shipped actor
+    # turns AntDirGoalConditioned's observation itself. The reward is PEARL's, unshaped.
+    # ent_coef starts at 0.1 instead of SB3's 1.0 (still tuned to target entropy -8): with
+    # 1.0 the entropy bonus (about 5 per step) swamps a reward of about 1 per step for the
+    # first ~10k updates, and the untuned run of the goal-conditioned observation stood
+    # still for 140k steps (eval return 178-193, |v_xy| 0.1-0.2 m/s).
+    "AntDirGoalConditioned-v0": {
+        "env_id": "corl_bench/AntDirGoalFrame-v0",
+        "eval_env_id": "corl_bench/AntDirGoalConditioned-v0",
+        "obs_transform": "antdir_goal_frame",
+        "sac_kwargs": {"ent_coef": "auto_0.1"},
+    },
+}
+
 # SB3's SAC actor clamps log_std to this range (stable_baselines3.sac.policies).
 LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
@@ -71,13 +95,38 @@ _ACTIVATIONS: dict[str, type[nn.Module]] = {
 # --------------------------------------------------------------------------------------
 
 
+def _antdir_goal_frame(obs: torch.Tensor) -> torch.Tensor:
+    """(B, 29) goal-conditioned Ant-dir observations ``qpos[2:] + qvel + (cos, sin)`` ->
+    (B, 27) observations in the goal's frame, as ``corl_bench.envs.antdir.goal_frame_observation``
+    (the world turned by minus the goal angle about z, the quaternion's sign making w >= 0)."""
+    base, cos_t, sin_t = obs[:, :27], obs[:, 27], obs[:, 28]
+    half = -0.5 * torch.atan2(sin_t, cos_t)
+    cw, sz = torch.cos(half), torch.sin(half)
+    c, s = cw * cw - sz * sz, 2.0 * cw * sz
+    w, x, y, z = base[:, 1], base[:, 2], base[:, 3], base[:, 4]
+    vx, vy = base[:, 13], base[:, 14]
+    quat = torch.stack([cw * w - sz * z, cw * x - sz * y, cw * y + sz * x, cw * z + sz * w], dim=1)
+    quat = torch.where(quat[:, :1] < 0.0, -quat, quat)  # w >= 0, as goal_frame_observation
+    vel = torch.stack([c * vx - s * vy, s * vx + c * vy], dim=1)
+    return torch.cat([base[:, :1], quat, base[:, 5:13], vel, base[:, 15:]], dim=1)
+
+
+# name -> (input dim, output dim, function): a fixed, parameter-free map applied to the
+# observation before the MLP, for policies trained on a transformed observation.
+OBS_TRANSFORMS: dict[str, tuple[int, int, Callable[[torch.Tensor], torch.Tensor]]] = {
+    "antdir_goal_frame": (29, 27, _antdir_goal_frame),
+}
+
+
 class BehaviorActor(nn.Module):
     """SB3's SAC actor as a plain torch module.
 
     ``latent_pi`` is the MLP (Linear, activation, ...), ``mu`` and ``log_std`` the two
     linear heads; parameter names equal those of ``model.policy.actor`` in SB3. Actions are
     ``tanh(mean)`` (deterministic) or ``tanh(mean + std * eps)`` (stochastic), rescaled
-    from [-1, 1] to ``[action_low, action_high]``.
+    from [-1, 1] to ``[action_low, action_high]``. With ``obs_transform`` (a key of
+    ``OBS_TRANSFORMS``) the observation of ``obs_dim`` goes through that fixed map first and
+    the MLP takes the map's output (the observation SB3 trained on).
     """
 
     def __init__(
@@ -90,6 +139,7 @@ class BehaviorActor(nn.Module):
         activation: str = "relu",
         log_std_min: float = LOG_STD_MIN,
         log_std_max: float = LOG_STD_MAX,
+        obs_transform: str | None = None,
     ) -> None:
         super().__init__()
         if activation not in _ACTIVATIONS:
@@ -107,9 +157,19 @@ class BehaviorActor(nn.Module):
         self.action_low = low.astype(np.float32)
         self.action_high = high.astype(np.float32)
         self.metadata: dict[str, Any] = {}
+        self.obs_transform = obs_transform
+        self._transform: Callable[[torch.Tensor], torch.Tensor] | None = None
+        last = self.obs_dim
+        if obs_transform is not None:
+            if obs_transform not in OBS_TRANSFORMS:
+                raise ValueError(
+                    f"unknown obs_transform {obs_transform!r}; valid: {sorted(OBS_TRANSFORMS)}"
+                )
+            in_dim, last, self._transform = OBS_TRANSFORMS[obs_transform]
+            if in_dim != self.obs_dim:
+                raise ValueError(f"obs_transform {obs_transform!r} takes {in_dim}-d observations")
 
         layers: list[nn.Module] = []
-        last = self.obs_dim
         for h in self.hidden_sizes:
             layers += [nn.Linear(last, h), _ACTIVATIONS[activation]()]
             last = h
@@ -119,6 +179,8 @@ class BehaviorActor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pre-squash Gaussian parameters: (mean, clamped log_std)."""
+        if self._transform is not None:
+            obs = self._transform(obs)
         latent = self.latent_pi(obs)
         log_std = torch.clamp(self.log_std(latent), self.log_std_min, self.log_std_max)
         return self.mu(latent), log_std
@@ -171,6 +233,7 @@ class BehaviorActor(nn.Module):
             activation=arch["activation"],
             log_std_min=arch["log_std_min"],
             log_std_max=arch["log_std_max"],
+            obs_transform=meta.get("obs_transform"),
         )
 
 
@@ -473,6 +536,8 @@ def train_behavior(
     eval_episodes: int = 10,
     progress: bool = True,
     sac_kwargs: dict[str, Any] | None = None,
+    eval_env_id: str | None = None,
+    obs_transform: str | None = None,
 ) -> Path:
     """Train (or resume) an SB3 SAC behavior run; returns the snapshot folder.
 
@@ -484,6 +549,12 @@ def train_behavior(
     batch 256, tau 0.005, gamma 0.99, auto entropy) except ``learning_starts`` = 10k
     (SB3's own default is 100), see ``DEFAULT_SAC_KWARGS``; ``sac_kwargs`` overrides them
     (tests use it). Uses torch's current thread count; callers set it.
+
+    ``eval_env_id`` / ``obs_transform``: SAC trains on ``env_id``, whose observation is
+    ``OBS_TRANSFORMS[obs_transform]`` of ``eval_env_id``'s; the snapshots are actors of
+    ``eval_env_id``'s observation (the transform is part of them) and are evaluated there,
+    and their ``env_id`` is ``eval_env_id`` (``train_env_id`` records the training env).
+    Without them, training and evaluation use ``env_id``.
     """
     import gymnasium as gym
     from stable_baselines3 import SAC
@@ -510,6 +581,10 @@ def train_behavior(
         "snapshot_every": int(snapshot_every),
         "sac_kwargs_override": _jsonable(overrides),
     }
+    if eval_env_id is not None or obs_transform is not None:  # absent keys: older runs resume
+        run_config.update(eval_env_id=eval_env_id, obs_transform=obs_transform)
+    if obs_transform is not None and obs_transform not in OBS_TRANSFORMS:
+        raise ValueError(f"unknown obs_transform {obs_transform!r}; valid: {sorted(OBS_TRANSFORMS)}")
     env = DummyVecEnv([lambda: Monitor(gym.make(env_id))])
     ckpt = resume_checkpoint(work_dir)
     wall_before = 0.0
@@ -564,14 +639,28 @@ def train_behavior(
         "device": str(model.device),
     }
     versions = _versions()
+    actor_obs_dim = int(obs_space.shape[0])
+    if obs_transform is not None:
+        in_dim, out_dim, _ = OBS_TRANSFORMS[obs_transform]
+        if out_dim != actor_obs_dim:
+            raise ValueError(f"{env_id} has {actor_obs_dim}-d observations, {obs_transform} gives {out_dim}")
+        actor_obs_dim = in_dim
+    if eval_env_id is not None:
+        probe = gym.make(eval_env_id)
+        eval_dim = int(probe.observation_space.shape[0])
+        probe.close()
+        if eval_dim != actor_obs_dim:
+            raise ValueError(f"{eval_env_id} has {eval_dim}-d observations, the actor takes {actor_obs_dim}")
     base_meta = {
         "format": SNAPSHOT_FORMAT,
-        "env_id": env_id,
+        "env_id": eval_env_id or env_id,
+        "train_env_id": env_id,
+        "obs_transform": obs_transform,
         "gymnasium_version": versions["gymnasium"],
         "mujoco_version": versions["mujoco"],
         "versions": versions,
         "seed": int(seed),
-        "obs_dim": int(obs_space.shape[0]),
+        "obs_dim": actor_obs_dim,
         "act_dim": int(act_space.shape[0]),
         "action_low": [float(x) for x in act_space.low],
         "action_high": [float(x) for x in act_space.high],

@@ -32,6 +32,7 @@ ANTDIR_ANGLES: tuple[float, ...] = (
 
 ANTDIR_ID = "corl_bench/AntDir-v0"
 ANTDIR_GOAL_CONDITIONED_ID = "corl_bench/AntDirGoalConditioned-v0"
+ANTDIR_GOAL_FRAME_ID = "corl_bench/AntDirGoalFrame-v0"
 EPISODE_STEPS = 200
 
 FORWARD_WEIGHT = 1.0
@@ -45,6 +46,36 @@ HEALTHY_Z_RANGE = (0.2, 1.0)
 def goal_features(angle: float) -> np.ndarray:
     """The goal part of a goal-conditioned observation: float64 ``[cos(angle), sin(angle)]``."""
     return np.array([math.cos(angle), math.sin(angle)], dtype=np.float64)
+
+
+def goal_frame_observation(obs: np.ndarray, angle: float | np.ndarray) -> np.ndarray:
+    """Ant-dir observations (``qpos[2:] + qvel``, shape ``(..., 27)``) seen from the goal's
+    frame: the world turned by ``-angle`` about z, so that goal ``angle`` points along +x.
+
+    The Ant's dynamics and PEARL's reward are invariant under turning the world about z (the
+    floor is a plane, gravity is -z): the torso quaternion (obs[1:5], w x y z) is
+    left-multiplied by the yaw quaternion of ``-angle``, the world-frame linear velocity
+    (obs[13:15]) is turned by ``-angle``; the torso height, the joints and the free joint's
+    angular velocity (MuJoCo gives it in the body frame) do not change. The quaternion is
+    then given the sign that makes w >= 0 (q and -q are one orientation): without it, goals
+    theta and theta + 2 pi would show one state as q and -q. ``angle`` may be one angle or
+    one per observation (shape ``(...,)``).
+    """
+    obs = np.asarray(obs, dtype=np.float64)
+    half = -0.5 * np.asarray(angle, dtype=np.float64)[..., None]
+    cw, sz = np.cos(half)[..., 0], np.sin(half)[..., 0]
+    w, x, y, z = obs[..., 1], obs[..., 2], obs[..., 3], obs[..., 4]
+    c, s = cw * cw - sz * sz, 2.0 * cw * sz  # cos(-angle), sin(-angle)
+    vx, vy = obs[..., 13], obs[..., 14]
+    out = obs.copy()
+    out[..., 1] = cw * w - sz * z
+    out[..., 2] = cw * x - sz * y
+    out[..., 3] = cw * y + sz * x
+    out[..., 4] = cw * z + sz * w
+    out[..., 1:5] *= np.where(out[..., 1:2] < 0.0, -1.0, 1.0)
+    out[..., 13] = c * vx - s * vy
+    out[..., 14] = s * vx + c * vy
+    return out
 
 
 class AntDirEnv(AntEnv):
@@ -219,6 +250,26 @@ class AntDirGoalConditioned(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self._observation(obs), reward, terminated, truncated, info
+
+
+class AntDirGoalFrame(AntDirGoalConditioned):
+    """:class:`AntDirGoalConditioned` whose observation is the 27-d Ant-dir observation in
+    the goal's frame (:func:`goal_frame_observation`) instead of ``obs + (cos, sin)``.
+
+    Running in direction theta is, in the goal's frame, running along +x: a policy of this
+    observation solves every goal direction as one task. It is what the shipped Ant-dir
+    behavior policy is trained on; the shipped actor applies the same turn to the 29-d
+    goal-conditioned observation itself (``BehaviorActor(obs_transform="antdir_goal_frame")``),
+    so it acts in ``AntDirGoalConditioned`` and in ``AntDirEnv`` + goal features. Rewards,
+    terminations and goal sampling are :class:`AntDirGoalConditioned`'s.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.observation_space = self.env.observation_space
+
+    def _observation(self, obs: np.ndarray) -> np.ndarray:
+        return goal_frame_observation(obs, self.goal_angle)
 
 
 def register_envs() -> None:

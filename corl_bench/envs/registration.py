@@ -8,6 +8,7 @@ from __future__ import annotations
 ENV_ENTRY_POINTS = {
     "corl_bench/AntDir-v0": "corl_bench.envs.antdir:AntDirEnv",
     "corl_bench/AntDirGoalConditioned-v0": "corl_bench.envs.antdir:AntDirGoalConditioned",
+    "corl_bench/AntDirGoalFrame-v0": "corl_bench.envs.antdir:AntDirGoalFrame",
 }
 EPISODE_STEPS = 200  # PEARL / Prompt-DT Ant-dir episodes
 
