@@ -119,8 +119,8 @@ def _build_parser() -> argparse.ArgumentParser:
     export.add_argument("env")
     export.add_argument("--work-dir", type=Path, default=None)
     measure = data_commands.add_parser(
-        "measure-references", help="v5 reference returns: random actions, and the shipped expert")
-    measure.add_argument("env", help="Hopper-v5 | Walker2d-v5 | HalfCheetah-v5")
+        "measure-references", help="reference returns: random actions, and the shipped expert")
+    measure.add_argument("env", help="Hopper-v5 | Walker2d-v5 | HalfCheetah-v5 | corl_bench/AntDir-v0 (per goal)")
     measure.add_argument("--episodes", type=int, default=100, help="random-action episodes")
     replay = data_commands.add_parser(
         "replay-check", help="compare rebuilt replay levels with the SAC run's real buffer")
@@ -257,7 +257,12 @@ def _cmd_data(args) -> int:
 
         if args.episodes <= 0:
             raise UsageError(f"--episodes must be positive, got {args.episodes}")
-        print(measure_env(args.env, args.episodes))
+        if args.env == "corl_bench/AntDir-v0":
+            from corl_bench.data.references import measure_antdir
+
+            print(measure_antdir(args.episodes))
+        else:
+            print(measure_env(args.env, args.episodes))
     elif args.data_command == "replay-check":
         from corl_bench.data.replay_check import check_env
         from corl_bench.paths import cache_root

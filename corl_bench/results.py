@@ -20,7 +20,10 @@ import pandas as pd
 import yaml
 
 MATRIX_KINDS = ("last", "best")
-CURVE_COLUMNS = ("phase", "step_in_task", "global_step", "eval_task", "score", "mean_return", "episodes")
+# normalized: a task's second value where it has one (Ant-dir: against random and behavior
+# returns, protocol.evaluator.normalized_score), empty otherwise
+CURVE_COLUMNS = ("phase", "step_in_task", "global_step", "eval_task", "score", "mean_return", "episodes",
+                 "normalized")
 
 
 _UMASK = os.umask(0)

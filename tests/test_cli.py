@@ -25,8 +25,6 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
          "unknown key (in --set) 'learner.lrr'; valid: learner.lr"),
         (["run", "--methods", "finetune", "--seq", "cw3", "--set", "novalue"], "--set expects key=value"),
         (["run", "--methods", "finetune", "--seq", "cw3", "--seeds", "a,b"], "--seeds expects integers"),
-        (["run", "--methods", "finetune", "--seq", "antdir-10-15-19-25"],
-         "no shipped behavior policy for AntDirGoalConditioned-v0"),
         (["run", "--methods", "separate", "--seq", "cw3", "--task-agnostic"], "needs the task id"),
         (["show", "method", "ewcc"], "unknown method 'ewcc'"),
         (["list", "things"], "unknown list target 'things'"),
@@ -42,6 +40,37 @@ def test_bad_input_gets_one_line_and_exit_code_2(args, expected):
     assert "Traceback" not in result.stderr
 
 
+def test_a_sequence_without_its_behavior_policy_is_pending(tmp_path):
+    """Without datasets/behavior/AntDirGoalConditioned-v0 (a project home that lacks it), the
+    Ant-dir sequences are listed as pending and refuse to run with one line."""
+    import os
+
+    from corl_bench.paths import CARDS_DIR, DATASETS_SPEC_DIR
+
+    home = tmp_path / "home"
+    (home / "datasets" / "behavior").mkdir(parents=True)
+    (home / "methods").symlink_to(CARDS_DIR)
+    for entry in DATASETS_SPEC_DIR.iterdir():
+        if entry.name != "behavior":
+            (home / "datasets" / entry.name).symlink_to(entry)
+    for entry in (DATASETS_SPEC_DIR / "behavior").iterdir():
+        if entry.name != "AntDirGoalConditioned-v0":
+            (home / "datasets" / "behavior" / entry.name).symlink_to(entry)
+    env = {**os.environ, "CORL_BENCH_HOME": str(home)}
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "corl_bench.cli", *args], capture_output=True,
+                              text=True, timeout=120, env=env)
+
+    listing = cli("list", "seqs")
+    assert listing.returncode == 0, listing.stderr
+    assert "pending: no shipped behavior policy for AntDirGoalConditioned-v0" in listing.stdout
+    result = cli("run", "--methods", "finetune", "--seq", "antdir-10-15-19-25")
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no shipped behavior policy for AntDirGoalConditioned-v0" in lines[0]
+
+
 def test_list_and_show(capsys):
     assert main(["list", "methods"]) == 0
     listing = capsys.readouterr().out
@@ -50,7 +79,7 @@ def test_list_and_show(capsys):
     assert "reference" in listing and "continual" in listing
     assert main(["list", "seqs"]) == 0
     seqs = capsys.readouterr().out
-    assert "cw10" in seqs and "cw20" in seqs and "pending" in seqs
+    assert "cw10" in seqs and "cw20" in seqs and "antdir-10-15-19-25" in seqs
     assert main(["show", "method", "finetune"]) == 0
     card = capsys.readouterr().out
     assert "reset_optimizer" in card and "# CW" in card  # values carry their source comments

@@ -6,10 +6,16 @@ import numpy as np
 import pytest
 
 from corl_bench.config import resolve_config
-from corl_bench.data.references import load_reference_scores, reference_for, resolve_pair
+from corl_bench.data.references import (
+    goal_reference,
+    load_reference_scores,
+    reference_for,
+    reference_pairs,
+    resolve_pair,
+)
 from corl_bench.data.replay_check import compare, episode_returns, wasserstein_1d
 from corl_bench.errors import UsageError
-from corl_bench.protocol.evaluator import score_episodes
+from corl_bench.protocol.evaluator import normalized_score, score_episodes
 from corl_bench.sequences import get_sequence
 
 
@@ -76,3 +82,18 @@ def test_measure_env_reads_the_expert_from_its_snapshot_and_measures_random_acti
     assert entry["random"] < 100  # uniform random actions fall within a few dozen steps
     with pytest.raises(UsageError):
         measure_env("Ant-v5", 2)
+
+
+def test_antdir_is_scored_by_mean_return_and_normalized_against_random_and_behavior():
+    references = {"default": "d4rl", "Hopper-v5": {"d4rl": {"random": 0.0, "expert": 1.0}},
+                  "corl_bench/AntDir-v0": {"goals": {10: {"random": -50.0, "behavior": 450.0}}}}
+    goal10, goal15 = get_sequence("antdir-10-15-19-25").tasks[:2]
+    returns = np.array([150.0, 250.0])
+    assert score_episodes(goal10, returns, np.zeros(2), references) == 200.0  # the paper's score
+    assert normalized_score(goal10, returns, references) == pytest.approx(0.5)
+    assert normalized_score(goal15, returns, references) is None  # no reference for goal 15
+    hopper = get_sequence("d4rl-m").tasks[0]
+    assert normalized_score(hopper, returns, references) is None  # its score is normalized already
+    assert reference_pairs(references) == ["d4rl"]  # the goals table is not a pair
+    assert goal_reference(references, "corl_bench/AntDir-v0", 10) == (-50.0, 450.0)
+

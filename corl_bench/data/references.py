@@ -5,6 +5,10 @@ returns: ``d4rl`` (D4RL's REF_MIN/REF_MAX constants, measured on the v2 envs) an
 (measured here on the gymnasium v5 envs: uniform random actions, and the shipped expert
 snapshot). ``default:`` names the pair a run uses; ``--set run.reference_scores=v5``
 picks the other. Every run records its choice in config.yaml and the report prints it.
+
+Ant-dir is scored by its mean return (as VQ-CD reports it); its entry holds a ``goals:``
+table of (random, behavior) returns per goal, for the second reported value
+``protocol.evaluator.normalized_score`` (``measure_antdir``).
 """
 
 from __future__ import annotations
@@ -27,7 +31,10 @@ def load_reference_scores(path: Path | None = None) -> dict:
 
 
 def reference_pairs(references: dict) -> list[str]:
-    names = {name for key, entry in references.items() if isinstance(entry, dict) for name in entry}
+    """Names of the (random, expert) pairs of the D4RL-normalized envs (Ant-dir's per-goal
+    ``goals:`` table is not a pair)."""
+    names = {name for entry in references.values() if isinstance(entry, dict)
+             for name, pair in entry.items() if isinstance(pair, dict) and "random" in pair}
     return sorted(names)
 
 
@@ -49,6 +56,17 @@ def reference_for(references: dict, env_id: str, pair: str) -> tuple[float, floa
         raise UsageError(f"no '{pair}' reference scores for {env_id} in {REFERENCE_FILE}")
     values = entry[pair]
     return float(values["random"]), float(values["expert"])
+
+
+def goal_reference(references: dict, env_id: str | None, goal) -> tuple[float, float] | None:
+    """(random, behavior) returns of one goal of a goal-indexed env (Ant-dir), from the
+    env's ``goals:`` table; None when the file has none for it."""
+    entry = references.get(env_id) if env_id else None
+    goals = entry.get("goals") if isinstance(entry, dict) else None
+    values = (goals or {}).get(goal) if goal is not None else None
+    if not values:
+        return None
+    return float(values["random"]), float(values["behavior"])
 
 
 def measure_random_return(task, episodes: int, num_envs: int = 8, seed: int = 0) -> dict:
@@ -95,3 +113,56 @@ def measure_env(env_name: str, episodes: int) -> str:
     }
     body = ", ".join(f'{k}: "{v}"' if isinstance(v, str) else f"{k}: {v}" for k, v in fields.items())
     return f"  v5: {{{body}}}"
+
+
+ANTDIR_ENV_ID = "corl_bench/AntDir-v0"
+
+
+def _antdir_tasks() -> dict:
+    """Every goal of the Ant-dir sequences, one TaskSpec each."""
+    from corl_bench.sequences import get_sequence, sequence_names
+
+    tasks = {}
+    for name in sequence_names():
+        for task in get_sequence(name).tasks:
+            if task.kind == "antdir":
+                tasks.setdefault(int(task.env_kwargs["goal"]), task)
+    return dict(sorted(tasks.items()))
+
+
+def measure_antdir(episodes: int, num_envs: int = 8) -> str:
+    """The ``goals:`` table of Ant-dir's entry of reference_scores.yaml, for every goal of the
+    Ant-dir sequences: ``random`` = uniform random actions over ``episodes`` seeded
+    evaluation-range episodes; ``behavior`` = the shipped expert snapshot's deterministic
+    return over the episodes its JSON was evaluated on (its seeds), with that goal."""
+    from corl_bench.data.behavior import load_behavior_policy
+    from corl_bench.data.mujoco_builder import read_levels
+    from corl_bench.envs import make_vector_env
+    from corl_bench.envs.antdir import ANTDIR_ANGLES, goal_features
+    from corl_bench.envs.rollout import run_episodes
+
+    levels, snapshot_dir = read_levels("AntDirGoalConditioned-v0")
+    actor = load_behavior_policy(snapshot_dir / levels["expert"])
+    seeds = [int(seed) for seed in actor.metadata["eval_seeds"]]
+    expert = next(s for s in levels["snapshots"] if s["file"] == levels["expert"])
+    lines = [f"  goals:  # behavior: {levels['expert']} (step {expert['step']}), deterministic, "
+             f"seeds {seeds[0]}..{seeds[-1]}"]
+    for goal, task in _antdir_tasks().items():
+        random = measure_random_return(task, episodes, num_envs)
+        features = goal_features(ANTDIR_ANGLES[goal]).astype(np.float32)
+
+        def act(obs, _rngs, features=features):
+            inputs = np.concatenate([np.asarray(obs, dtype=np.float32),
+                                     np.broadcast_to(features, (len(obs), 2))], axis=1)
+            return actor.act(inputs, deterministic=True)
+
+        venv = make_vector_env(task, min(num_envs, len(seeds)))
+        try:
+            returns = np.array([e.episode_return for e in run_episodes(venv, act, seeds)])
+        finally:
+            venv.close()
+        fields = {"random": random["random"], "behavior": round(float(returns.mean()), 3),
+                  "random_std": random["random_std"], "behavior_std": round(float(returns.std()), 3),
+                  "random_episodes": random["random_episodes"], "behavior_episodes": len(seeds)}
+        lines.append(f"    {goal}: {{" + ", ".join(f"{k}: {v}" for k, v in fields.items()) + "}")
+    return "\n".join(lines)

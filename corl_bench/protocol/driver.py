@@ -155,7 +155,7 @@ def run_method(
         for j, result in enumerate(scores):
             curves.append({"phase": phase, "step_in_task": step_in_task, "global_step": global_step,
                            "eval_task": j, "score": result.score, "mean_return": result.mean_return,
-                           "episodes": result.episodes})
+                           "episodes": result.episodes, "normalized": result.normalized})
         log(f"eval phase={phase} step={step_in_task} scores=" + " ".join(f"{r.score:.3f}" for r in scores))
         return np.array([r.score for r in scores])
 

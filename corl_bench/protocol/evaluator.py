@@ -13,7 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from corl_bench.data.references import load_reference_scores, reference_for, resolve_pair
+from corl_bench.data.references import (
+    goal_reference,
+    load_reference_scores,
+    reference_for,
+    resolve_pair,
+)
 from corl_bench.envs import make_vector_env
 from corl_bench.envs.rollout import run_episodes
 from corl_bench.seeding import eval_episode_seeds
@@ -25,6 +30,7 @@ class TaskScore:
     score: float
     mean_return: float
     episodes: int
+    normalized: float | None = None  # second value, where the task has one (normalized_score)
 
 
 def score_episodes(task: TaskSpec, returns: np.ndarray, successes: np.ndarray, references: dict,
@@ -39,6 +45,19 @@ def score_episodes(task: TaskSpec, returns: np.ndarray, successes: np.ndarray, r
         low, high = reference_for(references, task.env_id, resolve_pair(references, pair))
         return float((np.mean(returns) - low) / (high - low))
     raise ValueError(f"unknown score '{task.score}' for task {task.name}")
+
+
+def normalized_score(task: TaskSpec, returns: np.ndarray, references: dict) -> float | None:
+    """A second reported value for tasks scored by their mean return whose goal has reference
+    returns (Ant-dir): ``(R - random) / (behavior - random)``, 0 at uniform random actions and
+    1 at the shipped behavior policy (datasets/reference_scores.yaml); None for other tasks."""
+    if task.score != "mean_return":
+        return None
+    reference = goal_reference(references, task.env_id, task.env_kwargs.get("goal"))
+    if reference is None:
+        return None
+    low, high = reference
+    return float((np.mean(returns) - low) / (high - low))
 
 
 class Evaluator:
@@ -95,6 +114,7 @@ class Evaluator:
             score=score_episodes(task, returns, successes, self.references, self.reference_pair),
             mean_return=float(returns.mean()),
             episodes=len(episodes),
+            normalized=normalized_score(task, returns, self.references),
         )
 
     @property
