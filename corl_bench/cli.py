@@ -316,7 +316,7 @@ def _behavior(args) -> int:
         train_behavior(recipe["env_id"], args.steps, work_dir, seed=args.seed,
                        snapshot_every=args.snapshot_every, progress=True,
                        sac_kwargs=recipe.get("sac_kwargs"), eval_env_id=recipe.get("eval_env_id"),
-                       obs_transform=recipe.get("obs_transform"))
+                       obs_transform=recipe.get("obs_transform"), env_kwargs=recipe.get("env_kwargs"))
         print(f"snapshots: {work_dir / 'snapshots'}")
         return 0
     from corl_bench.data.mujoco_builder import export_behavior

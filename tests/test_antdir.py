@@ -242,3 +242,19 @@ def test_goal_frame_env_matches_the_goal_conditioned_env():
         check_env(AntDirGoalFrame(), skip_render_check=True)
     framed.close()
     conditioned.close()
+
+
+def test_training_shaping_changes_the_control_cost_only():
+    """``train_ctrl_cost_weight`` (behavior training only) reweights the control cost; the
+    registered envs keep PEARL's 0.5."""
+    register_envs()
+    rewards = {}
+    for weight in (None, 0.25):
+        kwargs = {} if weight is None else {"train_ctrl_cost_weight": weight}
+        env = gym.make("corl_bench/AntDir-v0", goal=3, **kwargs)
+        env.reset(seed=2)
+        _, rewards[weight], _, _, info = env.step(ACTION)
+        assert info["ctrl_cost"] == pytest.approx((weight or 0.5) * np.sum(ACTION**2))
+        env.close()
+    assert rewards[0.25] - rewards[None] == pytest.approx(0.25 * np.sum(ACTION**2))
+    assert AntDirGoalConditioned().env.unwrapped.ctrl_cost_weight == 0.5

@@ -215,7 +215,7 @@ def test_goal_frame_actor_trains_in_one_env_and_acts_in_another(tmp_path):
     from corl_bench.envs.antdir import goal_frame_observation
 
     recipe = BEHAVIOR_RECIPES["AntDirGoalConditioned-v0"]
-    kwargs = {k: recipe[k] for k in ("eval_env_id", "obs_transform")}
+    kwargs = {k: recipe[k] for k in ("eval_env_id", "obs_transform", "env_kwargs")}
     sac = {**SAC_KW, **recipe["sac_kwargs"], "learning_starts": 50, "buffer_size": 1_000}
     train_behavior(recipe["env_id"], 200, tmp_path, seed=0, snapshot_every=100, eval_episodes=1,
                    progress=False, sac_kwargs=sac, **kwargs)
@@ -224,6 +224,7 @@ def test_goal_frame_actor_trains_in_one_env_and_acts_in_another(tmp_path):
     assert meta["train_env_id"] == "corl_bench/AntDirGoalFrame-v0"
     assert meta["obs_transform"] == "antdir_goal_frame" and meta["obs_dim"] == 29
     assert meta["sac_hyperparameters"]["ent_coef"] == "auto_0.1"
+    assert meta["train_env_kwargs"] == {"train_ctrl_cost_weight": 0.25}  # shaping: training only
     actor = load_behavior_policy(tmp_path / "snapshots" / "step_200.pt")
     assert actor.latent_pi[0].in_features == 27
     model = sb3.SAC.load(resume_checkpoint(tmp_path)["model_path"], device="cpu")

@@ -70,8 +70,14 @@ BEHAVIOR_RECIPES: dict[str, dict[str, Any]] = {
     # 1.0 the entropy bonus (about 5 per step) swamps a reward of about 1 per step for the
     # first ~10k updates, and the untuned run of the goal-conditioned observation stood
     # still for 140k steps (eval return 178-193, |v_xy| 0.1-0.2 m/s).
+    # Shaping, for training only: the control-cost weight is 0.25 instead of PEARL's 0.5.
+    # With 0.5 (8 actuators) a slow gait costs more than it earns (1 m/s takes ||a||^2 of
+    # about 2-3, i.e. 1-1.5 per step) and standing still (reward 1 per step) is a wide local
+    # optimum: the goal-frame run with 0.5 still had v.goal 0.04 m/s after 50k steps.
+    # Snapshots are evaluated, selected and rolled out with PEARL's reward.
     "AntDirGoalConditioned-v0": {
         "env_id": "corl_bench/AntDirGoalFrame-v0",
+        "env_kwargs": {"train_ctrl_cost_weight": 0.25},
         "eval_env_id": "corl_bench/AntDirGoalConditioned-v0",
         "obs_transform": "antdir_goal_frame",
         "sac_kwargs": {"ent_coef": "auto_0.1"},
@@ -538,6 +544,7 @@ def train_behavior(
     sac_kwargs: dict[str, Any] | None = None,
     eval_env_id: str | None = None,
     obs_transform: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> Path:
     """Train (or resume) an SB3 SAC behavior run; returns the snapshot folder.
 
@@ -554,7 +561,9 @@ def train_behavior(
     ``OBS_TRANSFORMS[obs_transform]`` of ``eval_env_id``'s; the snapshots are actors of
     ``eval_env_id``'s observation (the transform is part of them) and are evaluated there,
     and their ``env_id`` is ``eval_env_id`` (``train_env_id`` records the training env).
-    Without them, training and evaluation use ``env_id``.
+    Without them, training and evaluation use ``env_id``. ``env_kwargs`` go to the TRAINING
+    env only (``gym.make(env_id, **env_kwargs)``, e.g. a reward shaping); snapshots are
+    evaluated in ``eval_env_id`` (or ``env_id``) as registered, and record ``train_env_kwargs``.
     """
     import gymnasium as gym
     from stable_baselines3 import SAC
@@ -581,11 +590,14 @@ def train_behavior(
         "snapshot_every": int(snapshot_every),
         "sac_kwargs_override": _jsonable(overrides),
     }
+    env_kwargs = dict(env_kwargs or {})
     if eval_env_id is not None or obs_transform is not None:  # absent keys: older runs resume
         run_config.update(eval_env_id=eval_env_id, obs_transform=obs_transform)
+    if env_kwargs:
+        run_config["train_env_kwargs"] = _jsonable(env_kwargs)
     if obs_transform is not None and obs_transform not in OBS_TRANSFORMS:
         raise ValueError(f"unknown obs_transform {obs_transform!r}; valid: {sorted(OBS_TRANSFORMS)}")
-    env = DummyVecEnv([lambda: Monitor(gym.make(env_id))])
+    env = DummyVecEnv([lambda: Monitor(gym.make(env_id, **env_kwargs))])
     ckpt = resume_checkpoint(work_dir)
     wall_before = 0.0
     if ckpt is not None:
@@ -655,6 +667,7 @@ def train_behavior(
         "format": SNAPSHOT_FORMAT,
         "env_id": eval_env_id or env_id,
         "train_env_id": env_id,
+        "train_env_kwargs": _jsonable(env_kwargs),
         "obs_transform": obs_transform,
         "gymnasium_version": versions["gymnasium"],
         "mujoco_version": versions["mujoco"],

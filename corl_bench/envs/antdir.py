@@ -85,9 +85,19 @@ class AntDirEnv(AntEnv):
     with neither, ``goal=0``. Other keyword arguments (e.g. ``render_mode``) go to
     gymnasium's ``AntEnv``. ``reset(seed=s)`` is reproducible: the reset noise (uniform
     +-0.1 on qpos, 0.1 * N(0, 1) on qvel, as in PEARL) comes from the env's seeded generator.
+
+    ``train_ctrl_cost_weight`` replaces PEARL's control-cost weight (0.5) in the reward: a
+    shaping for TRAINING a behavior policy only (see ``data.behavior.BEHAVIOR_RECIPES``);
+    evaluation and datasets use the default, PEARL's reward.
     """
 
-    def __init__(self, goal: int | None = None, angle: float | None = None, **kwargs):
+    def __init__(
+        self,
+        goal: int | None = None,
+        angle: float | None = None,
+        train_ctrl_cost_weight: float | None = None,
+        **kwargs,
+    ):
         if goal is not None and angle is not None:
             raise ValueError("AntDirEnv takes either goal= or angle=, not both")
         if angle is None:
@@ -97,6 +107,9 @@ class AntDirEnv(AntEnv):
             angle = ANTDIR_ANGLES[goal]
         self.goal = goal
         self._set_angle(angle)
+        self.ctrl_cost_weight = (
+            CTRL_COST_WEIGHT if train_ctrl_cost_weight is None else float(train_ctrl_cost_weight)
+        )
         super().__init__(
             frame_skip=5,
             exclude_current_positions_from_observation=True,
@@ -107,7 +120,11 @@ class AntDirEnv(AntEnv):
         )
         # AntEnv recorded its own arguments for pickling/copying; record ours instead.
         utils.EzPickle.__init__(
-            self, goal=goal, angle=None if goal is not None else angle, **kwargs
+            self,
+            goal=goal,
+            angle=None if goal is not None else angle,
+            train_ctrl_cost_weight=train_ctrl_cost_weight,
+            **kwargs,
         )
 
     # -- goal ---------------------------------------------------------------------------
@@ -153,7 +170,7 @@ class AntDirEnv(AntEnv):
         forward_reward = FORWARD_WEIGHT * float(
             x_velocity * self._goal_direction[0] + y_velocity * self._goal_direction[1]
         )
-        ctrl_cost = CTRL_COST_WEIGHT * float(np.sum(np.square(action)))
+        ctrl_cost = self.ctrl_cost_weight * float(np.sum(np.square(action)))
         contact_forces = np.clip(self.data.cfrc_ext, *CONTACT_FORCE_RANGE)
         contact_cost = CONTACT_COST_WEIGHT * float(np.sum(np.square(contact_forces)))
         reward = forward_reward - ctrl_cost - contact_cost + SURVIVE_REWARD
