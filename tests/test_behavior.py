@@ -269,3 +269,29 @@ def test_antdir_goal_frame_transform_matches_the_env():
     obs = np.concatenate([base, np.cos(angles)[:, None], np.sin(angles)[:, None]], axis=1)
     turned = OBS_TRANSFORMS["antdir_goal_frame"][2](torch.as_tensor(obs)).numpy()
     np.testing.assert_allclose(turned, goal_frame_observation(base, angles), atol=1e-6)
+
+
+def test_untrained_snapshots_are_neither_expert_nor_medium(tmp_path):
+    """The snapshot at learning_starts is the initial actor: on Ant-dir it stands still and
+    out-earns slow gaits, so it must not become the expert."""
+    for step, mean in ((10, 195.0), (20, 30.0), (30, 90.0), (40, 150.0)):
+        meta = {"format": SNAPSHOT_FORMAT, "step": step, "eval_return_mean": mean, "eval_return_std": 1.0,
+                "sac_hyperparameters": {"learning_starts": 10}}
+        (tmp_path / f"step_{step}.json").write_text(json.dumps(meta))
+    levels = select_levels(tmp_path)
+    assert levels["expert"].name == "step_40.pt" and levels["medium"].name == "step_20.pt"
+    assert [s[0] for s in levels["snapshots"]] == [10, 20, 30, 40]  # still listed, for the replay levels
+    only = tmp_path / "only"
+    only.mkdir()
+    (only / "step_10.json").write_text((tmp_path / "step_10.json").read_text())
+    assert select_levels(only)["expert"].name == "step_10.pt"
+
+
+def test_shipped_levels_are_what_select_levels_picks():
+    from corl_bench.data.mujoco_builder import behavior_root
+
+    for levels_path in sorted(behavior_root().glob("*/levels.json")):
+        shipped = json.loads(levels_path.read_text())
+        levels = select_levels(levels_path.parent / "snapshots")
+        assert levels["expert"].name == shipped["expert"], levels_path
+        assert (levels["medium"].name if levels["medium"] else None) == shipped["medium"], levels_path

@@ -51,3 +51,40 @@ def test_expert_snapshot_loads_without_sb3_and_matches_its_json(name, monkeypatc
 
 def test_at_least_one_policy_is_shipped():
     assert "Hopper-v5" in SHIPPED
+
+
+@pytest.mark.skipif("AntDirGoalConditioned-v0" not in SHIPPED, reason="no shipped Ant-dir policy")
+def test_antdir_policy_runs_toward_its_goals_without_sb3():
+    """The shipped Ant-dir expert, loaded with stable-baselines3 unimportable, drives
+    corl_bench/AntDir-v0 (27-d observation + goal features, as the dataset builder feeds it)
+    toward two sequence goals: positive velocity along the goal over 100 steps."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['stable_baselines3'] = None\n"
+        "import json, numpy as np, gymnasium as gym, corl_bench\n"
+        "from corl_bench.data.behavior import load_behavior_policy\n"
+        "from corl_bench.data.mujoco_builder import behavior_root\n"
+        "from corl_bench.envs.antdir import ANTDIR_ANGLES, goal_features\n"
+        "root = behavior_root() / 'AntDirGoalConditioned-v0'\n"
+        "levels = json.loads((root / 'levels.json').read_text())\n"
+        "actor = load_behavior_policy(root / 'snapshots' / levels['expert'])\n"
+        "out = []\n"
+        "for goal in (10, 42):\n"
+        "    env = gym.make('corl_bench/AntDir-v0', goal=goal)\n"
+        "    obs, _ = env.reset(seed=0)\n"
+        "    forward = []\n"
+        "    for _ in range(100):\n"
+        "        inputs = np.concatenate([obs, goal_features(ANTDIR_ANGLES[goal])]).astype(np.float32)\n"
+        "        obs, reward, terminated, truncated, info = env.step(actor.act(inputs))\n"
+        "        forward.append(info['forward_reward'])\n"
+        "        if terminated or truncated:\n"
+        "            break\n"
+        "    out.append(float(np.mean(forward)))\n"
+        "print(json.dumps(out))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    forward = json.loads(result.stdout.strip().splitlines()[-1])
+    assert all(v > 0.3 for v in forward), forward

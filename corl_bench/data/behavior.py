@@ -274,13 +274,18 @@ def select_levels(snapshot_dir: str | Path) -> dict[str, Any]:
     "expert" is the snapshot with the best mean eval return (the later one on a tie);
     "medium" is, among snapshots before the expert, the one whose mean return is closest
     to a third of the expert's (the earlier one on a tie), or None when the expert is the
-    first snapshot. Returns ``{"expert": pt_path, "medium": pt_path | None, "snapshots":
+    first snapshot. Snapshots taken at or before SAC's ``learning_starts`` (the untrained
+    initial actor) are neither, unless no other exists: on Ant-dir the initial actor's
+    near-zero actions stand still, which PEARL's survival bonus pays more than a slow gait.
+    Returns ``{"expert": pt_path, "medium": pt_path | None, "snapshots":
     [(step, mean, std, pt_path), ...]}`` with snapshots sorted by step.
     """
     snapshot_dir = Path(snapshot_dir)
-    snaps = []
+    snaps, untrained = [], set()
     for meta_path in sorted(snapshot_dir.glob("step_*.json")):
         meta = json.loads(meta_path.read_text())
+        if int(meta["step"]) <= int(meta.get("sac_hyperparameters", {}).get("learning_starts", 0)):
+            untrained.add(int(meta["step"]))
         snaps.append(
             (
                 int(meta["step"]),
@@ -292,8 +297,9 @@ def select_levels(snapshot_dir: str | Path) -> dict[str, Any]:
     if not snaps:
         raise FileNotFoundError(f"no snapshots (step_*.json) in {snapshot_dir}")
     snaps.sort(key=lambda s: s[0])
-    expert = max(snaps, key=lambda s: (s[1], s[0]))
-    earlier = [s for s in snaps if s[0] < expert[0]]
+    candidates = [s for s in snaps if s[0] not in untrained] or snaps
+    expert = max(candidates, key=lambda s: (s[1], s[0]))
+    earlier = [s for s in candidates if s[0] < expert[0]]
     medium = None
     if earlier:
         target = expert[1] / 3.0
