@@ -608,10 +608,14 @@ def train_behavior(
     ckpt = resume_checkpoint(work_dir)
     wall_before = 0.0
     if ckpt is not None:
-        stored = {k: ckpt.get(k) for k in run_config}
-        if stored != run_config:
+        # the optional keys count when either side has them (an older run has none)
+        keys = [*run_config, *(k for k in ("eval_env_id", "obs_transform", "train_env_kwargs")
+                               if k not in run_config)]
+        stored = {k: ckpt.get(k) for k in keys}
+        asked = {k: run_config.get(k) for k in keys}
+        if stored != asked:
             raise ValueError(
-                f"{resume} holds a different run: stored {stored}, asked {run_config}; "
+                f"{resume} holds a different run: stored {stored}, asked {asked}; "
                 "use another work_dir"
             )
         model = SAC.load(ckpt["model_path"], env=env, device=overrides.get("device", "cpu"))
