@@ -97,3 +97,12 @@ def test_antdir_is_scored_by_mean_return_and_normalized_against_random_and_behav
     assert reference_pairs(references) == ["d4rl"]  # the goals table is not a pair
     assert goal_reference(references, "corl_bench/AntDir-v0", 10) == (-50.0, 450.0)
 
+
+
+def test_shipped_antdir_references_cover_every_goal_of_the_sequences():
+    references = load_reference_scores()
+    assert reference_pairs(references) == ["d4rl", "v5"]
+    for name in ("antdir-4-18-26-34-42-49", "antdir-10-15-19-25"):
+        for task in get_sequence(name).tasks:
+            random, behavior = goal_reference(references, task.env_id, task.env_kwargs["goal"])
+            assert random < 0.0 < behavior  # uniform random actions fall and pay the control cost

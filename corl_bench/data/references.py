@@ -145,10 +145,12 @@ def measure_antdir(episodes: int, num_envs: int = 8) -> str:
     actor = load_behavior_policy(snapshot_dir / levels["expert"])
     seeds = [int(seed) for seed in actor.metadata["eval_seeds"]]
     expert = next(s for s in levels["snapshots"] if s["file"] == levels["expert"])
-    lines = [f"  goals:  # behavior: {levels['expert']} (step {expert['step']}), deterministic, "
-             f"seeds {seeds[0]}..{seeds[-1]}"]
+    lines = []
     for goal, task in _antdir_tasks().items():
         random = measure_random_return(task, episodes, num_envs)
+        if not lines:
+            lines.append(f"  goals:  # random: uniform actions, seeds {random['random_seeds']}; behavior: "
+                         f"{levels['expert']} (step {expert['step']}), deterministic, seeds {seeds[0]}..{seeds[-1]}")
         features = goal_features(ANTDIR_ANGLES[goal]).astype(np.float32)
 
         def act(obs, _rngs, features=features):
