@@ -119,8 +119,8 @@ def _build_parser() -> argparse.ArgumentParser:
     export.add_argument("env")
     export.add_argument("--work-dir", type=Path, default=None)
     measure = data_commands.add_parser(
-        "measure-references", help="v5 reference returns: random actions, and the shipped expert")
-    measure.add_argument("env", help="Hopper-v5 | Walker2d-v5 | HalfCheetah-v5")
+        "measure-references", help="reference returns: random actions, and the shipped expert")
+    measure.add_argument("env", help="Hopper-v5 | Walker2d-v5 | HalfCheetah-v5 | corl_bench/AntDir-v0 (per goal)")
     measure.add_argument("--episodes", type=int, default=100, help="random-action episodes")
     replay = data_commands.add_parser(
         "replay-check", help="compare rebuilt replay levels with the SAC run's real buffer")
@@ -257,7 +257,12 @@ def _cmd_data(args) -> int:
 
         if args.episodes <= 0:
             raise UsageError(f"--episodes must be positive, got {args.episodes}")
-        print(measure_env(args.env, args.episodes))
+        if args.env == "corl_bench/AntDir-v0":
+            from corl_bench.data.references import measure_antdir
+
+            print(measure_antdir(args.episodes))
+        else:
+            print(measure_env(args.env, args.episodes))
     elif args.data_command == "replay-check":
         from corl_bench.data.replay_check import check_env
         from corl_bench.paths import cache_root
@@ -294,15 +299,12 @@ def _cmd_data(args) -> int:
     return 0
 
 
-BEHAVIOR_ENVS = {"Hopper-v5": "Hopper-v5", "Walker2d-v5": "Walker2d-v5", "HalfCheetah-v5": "HalfCheetah-v5",
-                 "AntDirGoalConditioned-v0": "corl_bench/AntDirGoalConditioned-v0"}
-
-
 def _behavior(args) -> int:
+    from corl_bench.data.behavior import BEHAVIOR_RECIPES
     from corl_bench.paths import cache_root
 
-    if args.env not in BEHAVIOR_ENVS:
-        raise unknown_choice("behavior env", args.env, list(BEHAVIOR_ENVS))
+    if args.env not in BEHAVIOR_RECIPES:
+        raise unknown_choice("behavior env", args.env, list(BEHAVIOR_RECIPES))
     work_dir = args.work_dir or cache_root() / "behavior" / args.env
     if args.data_command == "train-behavior":
         import torch
@@ -310,8 +312,11 @@ def _behavior(args) -> int:
         from corl_bench.data.behavior import train_behavior
 
         torch.set_num_threads(1)  # SAC's 256x256 updates: one thread is fastest here
-        train_behavior(BEHAVIOR_ENVS[args.env], args.steps, work_dir, seed=args.seed,
-                       snapshot_every=args.snapshot_every, progress=True)
+        recipe = BEHAVIOR_RECIPES[args.env]
+        train_behavior(recipe["env_id"], args.steps, work_dir, seed=args.seed,
+                       snapshot_every=args.snapshot_every, progress=True,
+                       sac_kwargs=recipe.get("sac_kwargs"), eval_env_id=recipe.get("eval_env_id"),
+                       obs_transform=recipe.get("obs_transform"), env_kwargs=recipe.get("env_kwargs"))
         print(f"snapshots: {work_dir / 'snapshots'}")
         return 0
     from corl_bench.data.mujoco_builder import export_behavior
