@@ -24,6 +24,8 @@ from corl_bench.data import store
 from corl_bench.data.normalize import GaussianNormalizer
 from corl_bench.methods.learners.diffuser import DiffuserLearner
 from corl_bench.methods.optim import adam
+from corl_bench.protocol.guard import TaskData
+from corl_bench.sequences import get_sequence
 
 
 def main() -> None:
@@ -38,28 +40,25 @@ def main() -> None:
 
     data = store.load(args.dataset)
     normalizer = GaussianNormalizer.fit(data.observations)
-    obs, nxt = normalizer.normalize(data.observations), normalizer.normalize(data.next_observations)
-    ends = np.repeat(data.episode_starts + data.episode_lengths, data.episode_lengths)
-    rtg = data.returns_to_go(0.99)
-    rtg = (rtg - rtg.min()) / max(float(rtg.max() - rtg.min()), 1e-8)
+    task = get_sequence("cw3").tasks[0]
+    handle = TaskData([task], [data], phase=0)  # the harness's own sampler (windows, normalized returns-to-go)
     config = {"horizon": args.horizon, "dim": args.dim, "n_diffusion_steps": 100, "ddim_stride": 10,
               "clip_denoised": False, "ema_start": 500}
     torch.manual_seed(0)
-    learner = DiffuserLearner(obs.shape[1], data.actions.shape[1], 1, config)
+    learner = DiffuserLearner(data.observations.shape[1], data.actions.shape[1], 1, config)
     optimizer = adam(learner.parameters(), lr=args.lr)
     print(f"{args.dataset}: {data.size} transitions, U-Net width {args.dim}, "
           f"{sum(p.numel() for p in learner.parameters()):,} parameters")
     rng = np.random.default_rng(0)
     started, diffusion, inverse = time.perf_counter(), [], []
     for step in range(1, args.steps + 1):
-        start = rng.integers(0, data.size, 32)
-        index = start[:, None] + np.arange(args.horizon)
-        last = ends[start] - 1
-        valid = index < ends[start][:, None]
-        window = np.where(valid[..., None], obs[np.minimum(index, last[:, None])], nxt[last][:, None, :])
-        batch = {"window": torch.as_tensor(window), "returns": torch.as_tensor(rtg[start], dtype=torch.float32)[:, None],
-                 "obs": torch.as_tensor(obs[start]), "next_obs": torch.as_tensor(nxt[start]),
-                 "actions": torch.as_tensor(data.actions[start]), "action_mask": torch.ones(32, data.actions.shape[1])}
+        raw = handle.sample_windows(32, args.horizon, rng, 0, 0.99)
+        batch = {"window": torch.as_tensor(normalizer.normalize(raw["window"])),
+                 "returns": torch.as_tensor(raw["returns"]),
+                 "obs": torch.as_tensor(normalizer.normalize(raw["observations"])),
+                 "next_obs": torch.as_tensor(normalizer.normalize(raw["next_observations"])),
+                 "actions": torch.as_tensor(raw["actions"], dtype=torch.float32),
+                 "action_mask": torch.ones(32, data.actions.shape[1])}
         loss = learner.loss(batch)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -33,6 +33,7 @@ from corl_bench.data.normalize import GaussianNormalizer
 from corl_bench.methods.learners.diffuser import DiffuserLearner
 from corl_bench.methods.optim import adam
 from corl_bench.protocol.evaluator import Evaluator
+from corl_bench.protocol.guard import TaskData
 from corl_bench.sequences import get_sequence
 
 
@@ -71,7 +72,6 @@ class _Aligned:
 def _fit_qsa(sequence, task, data, args) -> _Aligned:
     from corl_bench.config import resolve_config
     from corl_bench.methods.align import VQAlignment
-    from corl_bench.protocol.guard import TaskData
 
     config = resolve_config("vqcd", sequence, "quick")["alignment"]
     alignment = VQAlignment(sequence, {**config, "seed": args.seed, "_steps_per_task": 2000,
@@ -140,12 +140,9 @@ def main() -> None:
         space = _Normalized(GaussianNormalizer.fit(data.observations))
     else:
         space = _fit_qsa(sequence, task, data, args)
-    obs = space.observations(data.observations)
-    nxt = space.observations(data.next_observations)
+    handle = TaskData([task], [data], phase=0)  # the harness's own sampler (windows, normalized returns-to-go)
+    obs, actions = space.observations(data.observations), space.actions(data.actions)
     ends = np.repeat(data.episode_starts + data.episode_lengths, data.episode_lengths)
-    rtg = data.returns_to_go(args.discount)
-    rtg = ((rtg - rtg.min()) / max(float(rtg.max() - rtg.min()), 1e-8)).astype(np.float32)
-    actions = space.actions(data.actions)
     config = {"horizon": args.horizon, "dim": args.dim, "n_diffusion_steps": args.diffusion_steps,
               "ddim_stride": args.stride, "clip_denoised": args.clip, "ddim_eta": args.eta,
               "ema_start": args.ema_start, "ema_every": args.ema_every, "ema_decay": args.ema_decay,
@@ -161,14 +158,13 @@ def main() -> None:
           f"{sum(p.numel() for p in learner.unet.parameters()):,} U-Net parameters", flush=True)
     rows, diffusion, inverse, started = [], [], [], time.perf_counter()
     for step in range(1, args.steps + 1):
-        start = rng.integers(0, data.size, args.batch)
-        index = start[:, None] + np.arange(args.horizon)
-        last = ends[start] - 1
-        valid = index < ends[start][:, None]
-        window = np.where(valid[..., None], obs[np.minimum(index, last[:, None])], nxt[last][:, None, :])
-        batch = {"window": torch.as_tensor(window), "returns": torch.as_tensor(rtg[start])[:, None],
-                 "obs": torch.as_tensor(obs[start]), "next_obs": torch.as_tensor(nxt[start]),
-                 "actions": torch.as_tensor(actions[start]), "action_mask": torch.ones(args.batch, actions.shape[1])}
+        raw = handle.sample_windows(args.batch, args.horizon, rng, 0, args.discount)
+        batch = {"window": torch.as_tensor(space.observations(raw["window"])),
+                 "returns": torch.as_tensor(raw["returns"]),
+                 "obs": torch.as_tensor(space.observations(raw["observations"])),
+                 "next_obs": torch.as_tensor(space.observations(raw["next_observations"])),
+                 "actions": torch.as_tensor(space.actions(raw["actions"])),
+                 "action_mask": torch.ones(args.batch, actions.shape[1])}
         loss = learner.loss(batch)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
