@@ -125,17 +125,23 @@ def test_snapshot_matches_sb3_predict(full_run):
         actor.act(obs, deterministic=False, rng=None)
 
 
-def test_snapshot_loads_without_sb3(full_run):
+def _act_shape_without_sb3(snapshot, obs_dim: int) -> str:
+    """Load a snapshot in a fresh interpreter where stable_baselines3 cannot be imported and
+    return the shape of two deterministic actions."""
     code = (
         "import sys; sys.modules['stable_baselines3'] = None\n"
         "import numpy as np\n"
         "from corl_bench.data.behavior import load_behavior_policy\n"
-        f"a = load_behavior_policy({str(full_run / 'snapshots' / 'step_200.pt')!r})\n"
-        "print(a.act(np.zeros((2, 3)), deterministic=True).shape)\n"
+        f"a = load_behavior_policy({str(snapshot)!r})\n"
+        f"print(a.act(np.zeros((2, {obs_dim})), deterministic=True).shape)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "(2, 1)"
+    return out.stdout.strip()
+
+
+def test_snapshot_loads_without_sb3(full_run):
+    assert _act_shape_without_sb3(full_run / "snapshots" / "step_200.pt", 3) == "(2, 1)"
 
 
 def _write_snapshot_json(folder: Path, step: int, mean: float) -> None:
@@ -239,16 +245,7 @@ def test_goal_frame_actor_trains_in_one_env_and_acts_in_another(tmp_path):
     with pytest.raises(ValueError, match="different run"):
         train_behavior(recipe["env_id"], 300, tmp_path, seed=0, snapshot_every=100, eval_episodes=1,
                        progress=False, sac_kwargs=sac)
-    code = (
-        "import sys; sys.modules['stable_baselines3'] = None\n"
-        "import numpy as np\n"
-        "from corl_bench.data.behavior import load_behavior_policy\n"
-        f"a = load_behavior_policy({str(tmp_path / 'snapshots' / 'step_200.pt')!r})\n"
-        "print(a.act(np.zeros((2, 29)), deterministic=True).shape)\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "(2, 8)"
+    assert _act_shape_without_sb3(tmp_path / "snapshots" / "step_200.pt", 29) == "(2, 8)"
 
 
 def test_obs_transform_is_checked():
