@@ -10,7 +10,7 @@ from corl_bench.methods.learners.diffuser import DiffuserLearner, GaussianDiffus
 torch.set_num_threads(1)
 
 OBS, ACT, H, K = 5, 3, 8, 20
-TINY = {"dim": 8, "horizon": H, "n_diffusion_steps": K, "ddim_stride": 5, "inv_hidden": 32}
+TINY = {"dim": 8, "horizon": H, "n_diffusion_steps": K, "ddim_stride": 5, "inv_hidden": 32, "clip_denoised": True}
 
 
 def _learner(**overrides) -> DiffuserLearner:
@@ -132,6 +132,40 @@ def test_clip_bound_and_stochastic_ddim():
     assert torch.equal(sample(1.0, 0)[:, 0], first)
     planned = _learner(ddim_eta=1.0).plan(first, generator=torch.Generator().manual_seed(0))
     assert torch.isfinite(planned).all() and torch.equal(planned[:, 0], first)
+
+
+def test_clip_to_data_tracks_each_tasks_range_and_bounds_the_plan():
+    # clip_denoised "data": each task's row is the per-dimension min / max of the windows it
+    # trained on; a later task's windows do not move an earlier task's row; the plan's x0 (the
+    # last DDIM step returns x0) lies inside the task's range; no task known -> the union
+    learner = _learner(clip_denoised="data", ddim_eta=1.0)
+    assert learner.sampling_bounds(None, 3) is None  # nothing trained: no clipping
+    first_batch, second_batch = _batch(), _batch()
+    second_batch["window"] = second_batch["window"] * 3 + 1  # task 1 lives elsewhere
+    first_batch["task"] = torch.zeros(16, dtype=torch.long)
+    second_batch["task"] = torch.ones(16, dtype=torch.long)
+    learner.loss(first_batch)
+    row0 = (learner.data_low[0].clone(), learner.data_high[0].clone())
+    assert torch.equal(row0[0], first_batch["window"].amin(dim=(0, 1)))
+    assert torch.equal(row0[1], first_batch["window"].amax(dim=(0, 1)))
+    learner.loss(second_batch)
+    assert torch.equal(learner.data_low[0], row0[0]) and torch.equal(learner.data_high[0], row0[1])
+    assert torch.equal(learner.data_high[1], second_batch["window"].amax(dim=(0, 1)))
+    _perturb(learner.unet)
+    first = first_batch["window"][:3, 0]
+    for task, (low, high) in ((torch.zeros(3, dtype=torch.long), row0),
+                              (None, (learner.data_low.amin(0), learner.data_high.amax(0)))):
+        planned = learner.plan(first, generator=torch.Generator().manual_seed(0), task=task)[:, 1:]
+        assert (planned >= low - 1e-6).all() and (planned <= high + 1e-6).all()
+    unclipped = _learner(clip_denoised=False, ddim_eta=1.0)
+    unclipped.unet.load_state_dict(learner.unet.state_dict())
+    unclipped.ema_unet.load_state_dict(learner.ema_unet.state_dict())
+    loose = unclipped.plan(first, generator=torch.Generator().manual_seed(0))[:, 1:]
+    assert ((loose < row0[0]) | (loose > row0[1])).any()  # the bound did something
+    # the ranges travel with the state dict
+    restored = _learner(clip_denoised="data")
+    restored.load_state_dict(learner.state_dict())
+    assert torch.equal(restored.data_low, learner.data_low) and torch.equal(restored.data_high, learner.data_high)
 
 
 def test_loss_decreases_on_a_fixed_batch():

@@ -69,6 +69,22 @@ class _Aligned:
         return self.alignment.decode_actions(actions, self.task_index)
 
 
+class _LinearEmbedding(_Normalized):
+    """An ablation of QSA's space: the normalized states through a fixed random linear map
+    into ``width`` dimensions, each rescaled to unit variance. Same width as QSA's latents,
+    but a flat (linear) image of the state manifold: separates "wider and redundant" from
+    "curved by the encoder"."""
+
+    def __init__(self, normalizer: GaussianNormalizer, observations, width: int, seed: int):
+        super().__init__(normalizer)
+        rng = np.random.default_rng(seed)
+        self.matrix = rng.standard_normal((observations.shape[1], width)).astype(np.float32)
+        self.scale = (normalizer.normalize(observations) @ self.matrix).std(0).astype(np.float32)
+
+    def observations(self, observations):
+        return (super().observations(observations) @ self.matrix / self.scale).astype(np.float32)
+
+
 def _fit_qsa(sequence, task, data, args) -> _Aligned:
     from corl_bench.config import resolve_config
     from corl_bench.methods.align import VQAlignment
@@ -119,14 +135,18 @@ def main() -> None:
     parser.add_argument("--target-return", type=float, default=0.95)
     parser.add_argument("--discount", type=float, default=0.99)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--clip", type=float, default=0.0, help="clip x0 to [-c, c] while sampling (0: no clipping)")
+    parser.add_argument("--clip", type=_clip, default=0.0,
+                        help="clip x0 to [-c, c] while sampling (0: no clipping; data: to the trained windows' "
+                             "per-dimension range)")
     parser.add_argument("--eta", type=float, default=0.0, help="DDIM eta (0: deterministic)")
     parser.add_argument("--ema-decay", type=float, default=0.995)
     parser.add_argument("--ema-every", type=int, default=10)
     parser.add_argument("--ema-start", type=int, default=500)
-    parser.add_argument("--align", choices=["none", "vq", "vq-standardized", "vq-encoded"], default="none",
+    parser.add_argument("--align", choices=["none", "linear", "vq", "vq-standardized", "vq-encoded"], default="none",
                         help="plan in QSA's aligned space (fitted on the task as vqcd does; -standardized: "
-                             "alignment.standardize_states)")
+                             "alignment.standardize_states; linear: a fixed random linear map of the normalized "
+                             "states to --linear-width unit-variance dimensions, an ablation)")
+    parser.add_argument("--linear-width", type=int, default=20, help="width of --align linear (QSA's q x p = 20)")
     parser.add_argument("--json", default=None)
     parser.add_argument("--save", default=None, help="save the learner's state dict here at the end")
     args = parser.parse_args()
@@ -138,6 +158,9 @@ def main() -> None:
     data = store.load(dataset_id)
     if args.align == "none":
         space = _Normalized(GaussianNormalizer.fit(data.observations))
+    elif args.align == "linear":
+        space = _LinearEmbedding(GaussianNormalizer.fit(data.observations), data.observations,
+                                 args.linear_width, args.seed)
     else:
         space = _fit_qsa(sequence, task, data, args)
     handle = TaskData([task], [data], phase=0)  # the harness's own sampler (windows, normalized returns-to-go)
@@ -206,6 +229,10 @@ def _plan_errors(learner: DiffuserLearner, states, next_states, actions) -> dict
     rmse = lambda x, y: float(((x - y) ** 2).mean().sqrt())  # noqa: E731
     return {"plan_err": rmse(planned, s1), "still_err": rmse(s, s1), "action_err": rmse(from_plan, a),
             "action_err_true_next": rmse(from_true, a)}
+
+
+def _clip(value: str):
+    return value if value == "data" else float(value)
 
 
 def _quick_dataset(sequence, index: int) -> str:

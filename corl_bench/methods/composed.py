@@ -150,7 +150,7 @@ class ComposedMethod(Method):
             return self._act_on_history(learner, observations, task_id)
         aligned = torch.as_tensor(self.alignment.observations(observations, task_id), device=self.device)
         task = None
-        if learner.needs_task_id:
+        if task_id is not None:  # task-aware: a learner may use it (conditioning, a diffuser's per-task clip range)
             task = torch.full((aligned.shape[0],), int(task_id), dtype=torch.long, device=self.device)
         # sampling learners draw from a generator fixed per (seed, task): actions are a pure
         # function of the observation, whatever was evaluated before

@@ -39,11 +39,11 @@ DEFAULTS: dict = {
     "kernel_size": 5,
     "n_diffusion_steps": 200,
     "ddim_stride": 20,
-    "ddim_eta": 0.0,
+    "ddim_eta": 1.0,  # as the card (CoD's DDIMSampler(eta=1)); 0 = deterministic DDIM
     "condition_dropout": 0.25,
     "guidance_scale": 1.2,
     "returns_condition": True,
-    "clip_denoised": True,
+    "clip_denoised": False,  # as the card's `auto` without an aligned space's bound (ComposedMethod resolves auto)
     "ema_decay": 0.995,
     "ema_every": 10,
     "ema_start": 2000,
@@ -378,15 +378,17 @@ class MlpDenoiser(nn.Module):
 # --------------------------------------------------------------------------------------
 # Gaussian diffusion
 # --------------------------------------------------------------------------------------
-def _clip_bound(clip: bool | float | None) -> float:
-    """``clip_denoised`` as a bound: False/None/0 = no clipping, True = 1, a number = itself."""
-    if clip is None or clip is False:
+def _clip_bound(clip: bool | float | str | None) -> float:
+    """``clip_denoised`` as a bound: False/None/0 = no clipping, True = 1, a number = itself.
+    ``data`` (per-dimension bounds the learner tracks and passes at sampling time) is no
+    scalar bound here."""
+    if clip is None or clip is False or clip == "data":
         return 0.0
     if clip is True:
         return 1.0
     if isinstance(clip, str):
         raise ValueError(f"clip_denoised '{clip}': 'auto' is resolved by the method from its alignment; "
-                         "a learner needs a bool or a number")
+                         "a learner needs a bool, a number or 'data'")
     bound = float(clip)
     if bound < 0:
         raise ValueError(f"clip_denoised must be a bool or a bound >= 0, not {clip}")
@@ -530,8 +532,11 @@ class GaussianDiffusion(nn.Module):
         if self.inpaint_first and first_state is not None:
             x[:, 0] = first_state
 
-    def _x0(self, x: torch.Tensor, t: int, eps: torch.Tensor) -> torch.Tensor:
+    def _x0(self, x: torch.Tensor, t: int, eps: torch.Tensor,
+            bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         x0 = self.sqrt_recip_alphas_cumprod[t] * x - self.sqrt_recipm1_alphas_cumprod[t] * eps
+        if bounds is not None:  # per-dimension (low, high), broadcast against x0
+            return torch.maximum(torch.minimum(x0, bounds[1]), bounds[0])
         return x0.clamp(-self.clip_bound, self.clip_bound) if self.clip_bound else x0
 
     # training --------------------------------------------------------------------------
@@ -571,11 +576,13 @@ class GaussianDiffusion(nn.Module):
         model: nn.Module | None = None,
         eta: float = 0.0,
         batch_size: int | None = None,
+        bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """DDIM over steps K-r, ..., 2s, s, 0 (r = K mod s, every ``stride``-th step),
         inpainting x[:, 0] = first_state on the noise and after every step; eta = 0 is
         deterministic given the initial noise. Returns (B, H, D). A generator passes
-        ``first_state=None`` and ``batch_size``."""
+        ``first_state=None`` and ``batch_size``. ``bounds`` (low, high) clips x0 per
+        dimension instead of the scalar ``clip_denoised`` bound."""
         model = self._model(model)
         stride = int(stride)
         if stride < 1:
@@ -589,7 +596,7 @@ class GaussianDiffusion(nn.Module):
             alpha = self.alphas_cumprod[t]
             alpha_prev = self.alphas_cumprod[steps[index - 1]] if index > 0 else one
             eps = self.guided_epsilon(x, t_batch.fill_(t), returns, guidance_scale, model)
-            x0 = self._x0(x, t, eps)
+            x0 = self._x0(x, t, eps, bounds)
             if eta > 0:
                 sigma = eta * ((1 - alpha_prev) / (1 - alpha) * (1 - alpha / alpha_prev)).sqrt()
             else:
@@ -609,15 +616,17 @@ class GaussianDiffusion(nn.Module):
         generator: torch.Generator | None = None,
         model: nn.Module | None = None,
         batch_size: int | None = None,
+        bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """The full ancestral reverse process (all K steps, posterior variance, unit-scale
-        noise), inpainting x[:, 0] = first_state on the noise and after every step."""
+        noise), inpainting x[:, 0] = first_state on the noise and after every step;
+        ``bounds`` as in ``ddim_sample``."""
         model = self._model(model)
         x = self._start(first_state, generator, batch_size)
         t_batch = torch.empty(x.shape[0], device=x.device, dtype=torch.long)
         for t in reversed(range(self.n_timesteps)):
             eps = self.guided_epsilon(x, t_batch.fill_(t), returns, guidance_scale, model)
-            x0 = self._x0(x, t, eps)
+            x0 = self._x0(x, t, eps, bounds)
             x = self.posterior_mean_coef1[t] * x0 + self.posterior_mean_coef2[t] * x
             if t > 0:
                 std = (0.5 * self.posterior_log_variance_clipped[t]).exp()
@@ -699,6 +708,12 @@ class DiffuserLearner(nn.Module):
             nn.Linear(hidden, self.act_dim),
         )
         self.ema_unet = copy.deepcopy(self.unet).requires_grad_(False)
+        # clip_denoised "data": x0 is clipped to the per-dimension range of the windows each
+        # task trained on (DD clips to [-1, 1], which is its min-max-normalized data's range)
+        self.clip_to_data = cfg["clip_denoised"] == "data"
+        if self.clip_to_data:
+            self.register_buffer("data_low", torch.full((self.num_tasks, self.obs_dim), math.inf))
+            self.register_buffer("data_high", torch.full((self.num_tasks, self.obs_dim), -math.inf))
         self.num_updates = 0
         self.last_losses: dict[str, float] = {}
 
@@ -711,6 +726,8 @@ class DiffuserLearner(nn.Module):
         """Diffusion loss on ``window`` (B, H, obs_dim) given ``returns`` (B, 1), plus the
         inverse-dynamics MSE of a_t from (s_t, s_{t+1}) over the existing action dims."""
         returns = batch["returns"] if self.unet.returns_condition else None
+        if self.clip_to_data:
+            self._track_range(batch["window"], batch.get("task"))
         diffusion = self.diffusion.loss(batch["window"], returns, generator=generator)
         pairs = torch.cat([batch["obs"], batch["next_obs"]], dim=-1)
         mask = batch["action_mask"].to(pairs.dtype)
@@ -718,6 +735,32 @@ class DiffuserLearner(nn.Module):
         inverse = (squared * mask).sum() / mask.sum().clamp_min(1.0)
         self.last_losses = {"diffusion": float(diffusion.detach()), "inverse_dynamics": float(inverse.detach())}
         return diffusion + inverse
+
+    @torch.no_grad()
+    def _track_range(self, window: torch.Tensor, task: torch.Tensor | None) -> None:
+        """Widen each batch task's row of the data range by the batch's windows."""
+        if task is None:
+            task = torch.zeros(window.shape[0], dtype=torch.long, device=window.device)
+        index = task.long()[:, None].expand(-1, self.obs_dim)
+        self.data_low.scatter_reduce_(0, index, window.amin(dim=1).to(self.data_low.dtype), "amin")
+        self.data_high.scatter_reduce_(0, index, window.amax(dim=1).to(self.data_high.dtype), "amax")
+
+    def sampling_bounds(self, task: torch.Tensor | None, batch: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Per-sample (low, high) of shape (B, 1, obs_dim) for clip_denoised "data": the task's
+        own range when the task is known, else the union of the trained tasks' ranges; None
+        when nothing was trained yet (or another clip mode)."""
+        if not self.clip_to_data:
+            return None
+        trained = torch.isfinite(self.data_low).all(dim=1)
+        if not bool(trained.any()):
+            return None
+        if task is None:
+            low, high = self.data_low[trained].amin(dim=0), self.data_high[trained].amax(dim=0)
+            return low.expand(batch, 1, -1), high.expand(batch, 1, -1)
+        low, high = self.data_low[task.long()], self.data_high[task.long()]
+        if not bool(torch.isfinite(low).all()):  # a task that never trained: the union instead
+            return self.sampling_bounds(None, batch)
+        return low[:, None], high[:, None]
 
     def reset_ema(self) -> None:
         copy_to_ema(self.unet, self.ema_unet)
@@ -740,9 +783,11 @@ class DiffuserLearner(nn.Module):
     # acting ----------------------------------------------------------------------------
     @torch.no_grad()
     def plan(
-        self, observations: torch.Tensor, generator: torch.Generator | None = None, model: nn.Module | None = None
+        self, observations: torch.Tensor, generator: torch.Generator | None = None, model: nn.Module | None = None,
+        task: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """The sampled state window (B, H, obs_dim) from the current states (DDIM, EMA U-Net)."""
+        """The sampled state window (B, H, obs_dim) from the current states (DDIM, EMA U-Net);
+        ``task`` picks the data range x0 is clipped to under clip_denoised "data"."""
         cfg = self.config
         returns = torch.full(
             (observations.shape[0], 1), float(cfg["target_return"]),
@@ -751,6 +796,7 @@ class DiffuserLearner(nn.Module):
         return self.diffusion.ddim_sample(
             observations, returns, int(cfg["ddim_stride"]), float(cfg["guidance_scale"]),
             generator=generator, model=model if model is not None else self.ema_unet, eta=float(cfg["ddim_eta"]),
+            bounds=self.sampling_bounds(task, observations.shape[0]),
         )
 
     @torch.no_grad()
@@ -759,7 +805,7 @@ class DiffuserLearner(nn.Module):
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """Actions (B, act_dim) in [-1, 1] for normalized observations (B, obs_dim)."""
-        window = self.plan(observations, generator=generator)
+        window = self.plan(observations, generator=generator, task=task)
         pairs = torch.cat([observations, window[:, 1]], dim=-1)
         return self.inverse_dynamics(pairs).clamp(-1.0, 1.0)
 
