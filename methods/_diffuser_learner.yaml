@@ -13,7 +13,7 @@ learner:
   condition_dropout: 0.25       # VQ-CD Table 3 / Decision Diffuser: classifier-free guidance dropout
   guidance_scale: 1.2           # VQ-CD Table 3: w = 1.2
   returns_condition: true       # VQ-CD: conditioned on the normalized return
-  clip_denoised: auto           # corl-bench: x0 clipped to the aligned space's bound where it has one (QSA: [-1, 1], see below), else not; false / true (= 1) / a number c = [-c, c]
+  clip_denoised: auto           # corl-bench: auto = data: x0 clipped to the per-dimension range of the windows each task trained on (DD's rule, see below); false / true (= 1) / a number c = [-c, c]
   discount: 0.99                # VQ-CD paper: discounted returns-to-go, gamma 0.99 (CoD code: 1.0, undiscounted)
   target_return: 0.95           # VQ-CD Table 3 and CoD code (the paper's Algorithm 2 says 0.8)
   ema_decay: 0.995              # CoD: EMA 0.995 ...
@@ -43,9 +43,15 @@ presets:                        # how the diffuser scales on a CPU; steps, data 
 # (`python benchmarks/scripts/diffuser_loss.py --dim 16|32`, batch 32, lr 3e-4): loss after 1000 updates
 # 0.789 at width 16 and 0.669 at width 32, at about the same time per update on this CPU
 # (Python overhead dominates both).
-# Why clip_denoised auto: Decision Diffuser clips x0 to [-1, 1], the range of its min-max
-# normalizer. Gaussian-normalized states have no such range, and CoD's clip to [-1, 1] cuts 36%
-# of Hopper's values: on raw Hopper states clipping x0 at 1 raised the 3000-update online
-# U-Net's plan error from 0.28 to 0.41 (eta 1). QSA's states z_q / rho lie in [-1, 1] by
-# construction (codebook norms <= rho): there the clip is DD's rule and it matters, plan error
-# after 1500 updates 0.60 with it against 4.43 without (the states' step is 0.038).
+# Why clip_denoised auto (= data): Decision Diffuser clips x0 to [-1, 1], the range of its
+# min-max normalizer, i.e. to the data's range. corl-bench's spaces (Gaussian-normalized states,
+# QSA's z_q / rho) have no fixed range, so the learner records each task's per-dimension
+# min / max over the windows it trains on and clips x0 to the task's own range (the union
+# when acting task-agnostically). Without a clip the first DDIM step from t = K-1, where
+# sqrt(1 - a_t) / sqrt(a_t) = 2029 at K = 100, turns any epsilon error into a huge x0.
+# Measured with `python benchmarks/scripts/diffuser_single_task.py --eta 1 --ema-every 1
+# --ema-decay 0.99 --clip X` on Hopper-v5 medium (width 32): in QSA's space (--align vq) after
+# 3000 updates, plan error 3.86 (no clip) / 0.57 (clip 1: z_q / rho lies in [-1, 1]) / 0.21
+# (data), Hopper score 0.029 / 0.032 / 0.095; on raw states after 2000 updates 0.43 / - / 0.39,
+# score 0.130 / - / 0.131 (CoD's clip to [-1, 1] cuts 36% of Gaussian-normalized Hopper values
+# and raised the plan error from 0.28 to 0.41).

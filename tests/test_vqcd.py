@@ -173,15 +173,17 @@ def test_standardized_aligned_states_have_unit_scale_from_their_own_task():
                                   alignment.observations(data[1].observations[:4], 1))
 
 
-@pytest.mark.parametrize("method_name, extra, bound", [
-    ("vqcd", [], 1.0),                                         # z_q / rho lies in [-1, 1]
-    ("vqcd", ["alignment.standardize_states=true"], 0.0),      # standardized latents are unbounded
-    ("vqcd", ["alignment.aligned_states=encoded"], 0.0),       # so are pre-quantization latents
-    ("l2", [], 0.0),                                           # Gaussian-normalized padded states
+@pytest.mark.parametrize("method_name, extra", [
+    ("vqcd", []),                                         # z_q / rho
+    ("vqcd", ["alignment.standardize_states=true"]),      # standardized latents
+    ("vqcd", ["alignment.aligned_states=encoded"]),       # pre-quantization latents
+    ("l2", []),                                           # Gaussian-normalized padded states
 ])
-def test_clip_denoised_auto_follows_the_aligned_space(method_name, extra, bound):
+def test_clip_denoised_auto_clips_to_the_trained_data_range(method_name, extra):
+    # auto = "data" in every aligned space: no scalar bound, per-task ranges tracked instead
     sequence = get_sequence("d4rl-m")
     config = resolve_config(method_name, sequence, "smoke", extra)
     assert config["learner"]["clip_denoised"] == "auto"
-    method = create_method(config, sequence, seed=0)
-    assert method.strategy.learner_for(0).diffusion.clip_bound == bound
+    learner = create_method(config, sequence, seed=0).strategy.learner_for(0)
+    assert learner.clip_to_data and learner.diffusion.clip_bound == 0.0
+    assert learner.data_low.shape == (len(sequence.tasks), learner.obs_dim)

@@ -43,12 +43,6 @@ class Alignment:
         raise NotImplementedError
 
     @property
-    def state_bound(self) -> float | None:
-        """c when every aligned state lies in [-c, c] by construction (None: unbounded, e.g.
-        Gaussian-normalized states); a learner's ``clip_denoised: auto`` clips to it."""
-        return None
-
-    @property
     def act_dim(self) -> int:
         raise NotImplementedError
 
@@ -178,12 +172,6 @@ class VQAlignment(Alignment):
     @property
     def obs_dim(self) -> int:
         return self.qsa.aligned_obs_dim
-
-    @property
-    def state_bound(self) -> float | None:
-        """Codebook vectors have norm <= rho, so every coordinate of z_q / rho is in [-1, 1]
-        (not so for standardized or pre-quantization latents)."""
-        return 1.0 if not self.standardize and self.state_code == "quantized" else None
 
     @property
     def act_dim(self) -> int:

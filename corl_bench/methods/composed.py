@@ -28,8 +28,8 @@ class ComposedMethod(Method):
         self.alignment = ALIGNMENTS[parts["alignment"]](sequence, alignment_config)
         self.learner_cls = learner_class(parts["learner"])
         self.learner_config = dict(config.get("learner", {}))
-        if self.learner_config.get("clip_denoised") == "auto":  # the aligned space's own bound, if it has one
-            self.learner_config["clip_denoised"] = self.alignment.state_bound or False
+        if self.learner_config.get("clip_denoised") == "auto":  # x0 clipped to each task's trained range
+            self.learner_config["clip_denoised"] = "data"
         self.strategy = strategy_class(parts["strategy"])(self, config.get("strategy", {}))
         self.needs_all_data = self.strategy.needs_all_data
         self.reference = self.strategy.reference
