@@ -25,7 +25,7 @@ presets:                        # the learner's and QSA's scaling are in their p
 deviations:
   - "unmasked parameters (conv biases, GroupNorm, time/return MLPs) are kept per task; the paper's masks cover only the kernels"
   - "capacity release prunes by magnitude only: the paper's >=90%-of-score check needs evaluation or data the protocol does not give a method"
-  - "actions at evaluation come from DDIM (eta 1, as CoD) with one fixed noise draw per (seed, task), so they are a pure function of the observation"
+  - "actions at evaluation come from DDIM (eta 1, as CoD) drawing from one noise stream per evaluation, seeded by (seed, task), so an evaluation is reproducible whatever was evaluated before"
   - "x0 is clipped to each task's trained per-dimension range of the aligned states while sampling (clip_denoised auto = data; DD clips to [-1, 1], its normalized data's range); CoD clips to [-1, 1] and also clips the intermediate samples, which we do not"
   - "quick preset: U-Net width 32, K = 100 with 10 DDIM steps, an EMA window of ~100 updates instead of ~2000, evaluation at task ends only (CPU budget; see _diffuser_learner.yaml for the measurements)"
   - "U-Net width 128 (CoD's default, 59.7M parameters) rather than 256: with dim_mults (1, 4, 8) width 256 gives 239M parameters, far from the 89.1M VQ-CD reports, so Table 3's 'hidden 256' is read as the MLP widths (QSA, inverse dynamics)"

@@ -96,6 +96,24 @@ def test_the_assembled_model_acts_as_the_model_right_after_each_task(d4rl_run):
         np.testing.assert_array_equal(now, record[j]["actions"][j])
 
 
+def test_an_evaluation_draws_fresh_noise_each_step_and_the_same_stream_each_time(d4rl_run):
+    # one generator per evaluation, seeded by (seed, task): a fixed noise draw at every env
+    # step (the old behavior) biased every plan the same way and scored at the random level
+    sequence, method, _ = d4rl_run
+    observations = _obs(sequence.tasks[0])
+    alone = method.act(observations, 0)
+    method.begin_episodes(3, 0)
+    first, second = method.act(observations, 0), method.act(observations, 0)
+    method.end_episodes()
+    method.begin_episodes(3, 0)
+    again = method.act(observations, 0)
+    method.end_episodes()
+    assert not np.array_equal(first, second)
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(alone, first)  # outside an evaluation: the stream's first draw
+    np.testing.assert_array_equal(method.act(observations, 0), alone)
+
+
 def test_a_shared_inverse_dynamics_model_is_a_source_of_forgetting():
     """The paper's setting: later tasks retrain the inverse dynamics, so task 0's actions move
     although its masked kernels do not (what `inverse_dynamics: per_task` removes)."""

@@ -112,6 +112,9 @@ class _Policy:
     def observe(self, *args, **kwargs):
         return None
 
+    def end_episodes(self):
+        return None
+
     def act(self, observations, task_id):
         obs = torch.as_tensor(self.space.observations(np.asarray(observations)[:, : self.obs_dim]))
         return self.space.decode_actions(self.learner.predict(obs, generator=self.generator).numpy())

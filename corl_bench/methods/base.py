@@ -64,7 +64,8 @@ class Method(ABC):
 
     @abstractmethod
     def act(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
-        """Batched deterministic actions for raw observations of task ``task_id``."""
+        """Batched actions for raw observations of task ``task_id``, reproducible: a method
+        that samples (a diffusion planner) draws from a stream seeded in ``begin_episodes``."""
 
     def begin_episodes(self, count: int, task_id: int | None) -> None:
         """Evaluation of ``count`` parallel episodes starts (history-based methods reset)."""
@@ -72,6 +73,10 @@ class Method(ABC):
 
     def observe(self, rewards: np.ndarray, restarted: np.ndarray) -> None:
         """After each evaluation step: the rewards, and which env slots begin a new episode."""
+        return None
+
+    def end_episodes(self) -> None:
+        """The evaluation that ``begin_episodes`` started is over."""
         return None
 
     @abstractmethod

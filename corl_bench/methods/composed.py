@@ -128,6 +128,10 @@ class ComposedMethod(Method):
 
     # evaluation-time context for learners that act on histories (batch_kind "segments")
     def begin_episodes(self, count: int, task_id: int | None) -> None:
+        # sampling learners (diffusion planners) draw from one generator per evaluation, seeded
+        # by (seed, task): fresh noise at every env step, the same stream every time this task
+        # is evaluated, whatever was evaluated before
+        self._generator = torch.Generator(device=self.device).manual_seed(self.seed * 1009 + (task_id or 0))
         if getattr(self.learner_cls, "batch_kind", "") == "segments":
             from corl_bench.methods.history import EpisodeHistory
 
@@ -136,6 +140,9 @@ class ComposedMethod(Method):
                 target = target.get(self.sequence.tasks[task_id].name, 1.0) if task_id is not None else 1.0
             self._history = EpisodeHistory(count, int(self.learner_config.get("context", 5)),
                                            self.alignment.obs_dim, self.alignment.act_dim, float(target))
+
+    def end_episodes(self) -> None:
+        self._generator = None  # acting outside an evaluation starts from the seeded stream again
 
     def observe(self, rewards: np.ndarray, restarted: np.ndarray) -> None:
         if getattr(self, "_history", None) is not None:
@@ -152,9 +159,9 @@ class ComposedMethod(Method):
         task = None
         if task_id is not None:  # task-aware: a learner may use it (conditioning, a diffuser's per-task clip range)
             task = torch.full((aligned.shape[0],), int(task_id), dtype=torch.long, device=self.device)
-        # sampling learners draw from a generator fixed per (seed, task): actions are a pure
-        # function of the observation, whatever was evaluated before
-        generator = torch.Generator(device=self.device).manual_seed(self.seed * 1009 + (task_id or 0))
+        generator = getattr(self, "_generator", None)
+        if generator is None:  # acting outside an evaluation: the stream an evaluation starts with
+            generator = torch.Generator(device=self.device).manual_seed(self.seed * 1009 + (task_id or 0))
         actions = learner.predict(aligned, task, generator=generator).cpu().numpy()
         return self.alignment.decode_actions(actions, task_id)
 

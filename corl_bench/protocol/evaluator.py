@@ -104,8 +104,11 @@ class Evaluator:
 
         venv = self._venv(task)
         method.begin_episodes(venv.num_envs, task_id)
-        episodes = run_episodes(venv, act, eval_episode_seeds(self.run_seed, task.index, self.episodes),
-                                observe=method.observe)
+        try:
+            episodes = run_episodes(venv, act, eval_episode_seeds(self.run_seed, task.index, self.episodes),
+                                    observe=method.observe)
+        finally:
+            method.end_episodes()
         self.env_steps += sum(e.length for e in episodes)
         self.seconds += time.perf_counter() - started
         returns = np.array([e.episode_return for e in sorted(episodes, key=lambda e: e.seed)])
