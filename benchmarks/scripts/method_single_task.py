@@ -32,6 +32,7 @@ from corl_bench.methods.registry import create_method
 from corl_bench.presets import get_preset
 from corl_bench.protocol.evaluator import Evaluator
 from corl_bench.protocol.guard import TaskData
+from corl_bench.seeding import seed_everything
 from corl_bench.sequences import get_sequence
 
 
@@ -56,6 +57,7 @@ def main() -> None:
     run = config["run"]
     dataset_id = task_dataset_id(task, task.quality or default_quality(sequence), get_preset(args.preset)["run"])
     data = store.load(dataset_id)
+    seed_everything(args.seed)  # as the driver does before it builds a method
     method = create_method(config, sequence, args.seed)
     episodes = args.episodes or int(run["eval_episodes"])
     evaluator = Evaluator(sequence, episodes, min(episodes, int(run["num_envs"])), args.seed,
