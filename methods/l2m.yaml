@@ -41,7 +41,7 @@ overrides:
   d4rl-m: &d4rl_targets {learner.target_return: {hopper: 3234.3, walker2d: 4592.3, halfcheetah: 12135.0}}
   d4rl-mr: *d4rl_targets        # D4RL expert reference returns as the return condition
   d4rl-me: *d4rl_targets
-  d4rl-fr: *d4rl_targets
+  d4rl-fr: *d4rl_targets        # --task-agnostic: no task id to pick one, so the highest (HalfCheetah's)
 presets:
   smoke: {learner.layers: 1, learner.heads: 2, learner.hidden: 32, strategy.pool_size: 4, strategy.rank: 2}
   quick: {learner.layers: 2, learner.heads: 4, learner.hidden: 128, strategy.pool_size: 10,
@@ -50,6 +50,7 @@ presets:
 deviations:
   - "backbone first-task: without pre-training data the backbone is trained on the first task and then frozen; L2M pre-trains it for 1M steps on tasks outside the sequence"
   - "no learning-rate warmup/cosine schedule in the continual phase"
+  - "--task-agnostic with per-task target returns (d4rl-*): the method gets no task id, so it conditions on the highest target (HalfCheetah's 12135); L2M's own evaluation sets the target per environment even when it picks modulators by key matching"
   - "quick preset: 2 layers x 128, pool 10, batch 64 (L2M: 6 x 768, pool 30, batch 256) to fit the CPU budget"
   - "quick preset: lr 6e-4 (L2M: 1e-4 after 1M pre-training steps). The first-task backbone learns nothing in 2000 updates at 1e-4: Hopper-v5 medium scores 0.013 (action-token loss 3.03 nats) after 2000 updates at 1e-4, 0.116 / 0.226 / 0.319 after 1000 / 2000 / 3000 at 6e-4 (loss 3.05 / 2.84 / 2.75); `python benchmarks/scripts/method_single_task.py --method l2m --seq d4rl-m --steps 3000 --every 1000 --set learner.lr=6e-4`, the 1e-4 figure from `corl-bench run --methods l2m --seq d4rl-m --preset quick`'s first task"
   - "the feed-forward modulation follows L2M's code (from the up-projection's output), not textbook LoRA"

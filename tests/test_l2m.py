@@ -14,9 +14,12 @@ import numpy as np
 import pytest
 import torch
 
+from corl_bench.config import resolve_config
 from corl_bench.methods.learners.dt import DecisionTransformerLearner, LoRALinear
+from corl_bench.methods.registry import create_method
 from corl_bench.methods.strategies.modulation_pool import ModulationPool
 from corl_bench.methods.tokenizer import ActionTokenizer
+from corl_bench.sequences import get_sequence
 
 os.environ.setdefault("CORL_BENCH_THREADS", "1")
 torch.set_num_threads(1)
@@ -335,3 +338,14 @@ def test_pretrained_backbone_is_loaded_and_frozen_from_the_first_task(tmp_path):
         ModulationPool(method, {"backbone": "pretrained"})
     with pytest.raises(UsageError, match="backbone"):
         ModulationPool(method, {"backbone": "imagenet"})
+
+
+def test_task_agnostic_evaluation_conditions_on_the_highest_per_task_target():
+    # per-task targets (d4rl-*) need the task id; without it the highest one, never a default 1.0
+    sequence = get_sequence("d4rl-m")
+    method = create_method(resolve_config("l2m", sequence, "smoke"), sequence, seed=0)
+    method.begin_episodes(2, 0)
+    assert method._history.target_return == pytest.approx(3234.3)
+    method.begin_episodes(2, None)
+    assert method._history.target_return == pytest.approx(12135.0)
+    method.end_episodes()

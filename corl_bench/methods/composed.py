@@ -136,8 +136,10 @@ class ComposedMethod(Method):
             from corl_bench.methods.history import EpisodeHistory
 
             target = self.learner_config.get("target_return", 1.0)
-            if isinstance(target, dict):
-                target = target.get(self.sequence.tasks[task_id].name, 1.0) if task_id is not None else 1.0
+            if isinstance(target, dict):  # per task; without the task id the highest one (an over-
+                # ambitious return-to-go is far safer for a DT than one below the data's returns)
+                target = target.get(self.sequence.tasks[task_id].name, 1.0) if task_id is not None \
+                    else max(float(v) for v in target.values())
             self._history = EpisodeHistory(count, int(self.learner_config.get("context", 5)),
                                            self.alignment.obs_dim, self.alignment.act_dim, float(target))
 
