@@ -34,6 +34,7 @@ class ComposedMethod(Method):
         self.needs_all_data = self.strategy.needs_all_data
         self.reference = self.strategy.reference
         self.rng = np.random.default_rng(seed)
+        self._generator: torch.Generator | None = None  # the noise stream of the evaluation under way
         self.optimizer: torch.optim.Optimizer | None = None
         self._task: TaskSpec | None = None
         self._data: TaskData | None = None
@@ -131,7 +132,7 @@ class ComposedMethod(Method):
         # sampling learners (diffusion planners) draw from one generator per evaluation, seeded
         # by (seed, task): fresh noise at every env step, the same stream every time this task
         # is evaluated, whatever was evaluated before
-        self._generator = torch.Generator(device=self.device).manual_seed(self.seed * 1009 + (task_id or 0))
+        self._generator = self._noise_stream(task_id)
         if getattr(self.learner_cls, "batch_kind", "") == "segments":
             from corl_bench.methods.history import EpisodeHistory
 
@@ -145,6 +146,9 @@ class ComposedMethod(Method):
 
     def end_episodes(self) -> None:
         self._generator = None  # acting outside an evaluation starts from the seeded stream again
+
+    def _noise_stream(self, task_id: int | None) -> torch.Generator:
+        return torch.Generator(device=self.device).manual_seed(self.seed * 1009 + (task_id or 0))
 
     def observe(self, rewards: np.ndarray, restarted: np.ndarray) -> None:
         if getattr(self, "_history", None) is not None:
@@ -161,9 +165,9 @@ class ComposedMethod(Method):
         task = None
         if task_id is not None:  # task-aware: a learner may use it (conditioning, a diffuser's per-task clip range)
             task = torch.full((aligned.shape[0],), int(task_id), dtype=torch.long, device=self.device)
-        generator = getattr(self, "_generator", None)
+        generator = self._generator
         if generator is None:  # acting outside an evaluation: the stream an evaluation starts with
-            generator = torch.Generator(device=self.device).manual_seed(self.seed * 1009 + (task_id or 0))
+            generator = self._noise_stream(task_id)
         actions = learner.predict(aligned, task, generator=generator).cpu().numpy()
         return self.alignment.decode_actions(actions, task_id)
 
