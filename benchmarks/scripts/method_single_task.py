@@ -12,6 +12,13 @@ l2m trains on its first task:
     python benchmarks/scripts/method_single_task.py --method l2m --seq d4rl-m --task 0 \\
         --steps 4000 --every 1000 --set learner.lr=6e-4
 
+``--fixed-noise-too`` evaluates every checkpoint a second time with the sampler reseeded at
+every env step, so every plan starts from the same noise draw (what the harness did before it
+kept one noise stream per evaluation), for diffusion-planner methods:
+
+    python benchmarks/scripts/method_single_task.py --method vqcd --set method.strategy=finetune \
+        --steps 2000 --every 2000 --episodes 10 --num-envs 10 --fixed-noise-too
+
 ``--json FILE`` writes every report row. Timings are wall seconds on this machine (one torch
 thread unless CORL_BENCH_THREADS says otherwise).
 """
@@ -46,6 +53,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--every", type=int, default=1000)
     parser.add_argument("--episodes", type=int, default=None, help="evaluation episodes (default: the preset's)")
+    parser.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: the preset's)")
+    parser.add_argument("--fixed-noise-too", action="store_true",
+                        help="also evaluate with the same noise draw at every env step (the old sampling)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
@@ -60,7 +70,7 @@ def main() -> None:
     seed_everything(args.seed)  # as the driver does before it builds a method
     method = create_method(config, sequence, args.seed)
     episodes = args.episodes or int(run["eval_episodes"])
-    evaluator = Evaluator(sequence, episodes, min(episodes, int(run["num_envs"])), args.seed,
+    evaluator = Evaluator(sequence, episodes, min(episodes, args.num_envs or int(run["num_envs"])), args.seed,
                           reference_scores=run.get("reference_scores"))
     handle = TaskData([task], [data], phase=0)
     method.begin_task(task, handle)
@@ -77,14 +87,37 @@ def main() -> None:
         score = evaluator.evaluate_task(method, task)
         row = {"updates": done, "loss": losses[-1], "score": score.score, "mean_return": score.mean_return,
                "train_s": train_s, "eval_s": time.perf_counter() - started}
+        fixed = ""
+        if args.fixed_noise_too:
+            old = _evaluate_with_one_fixed_draw(evaluator, method, task)
+            row.update(fixed_draw_score=old.score, fixed_draw_mean_return=old.mean_return)
+            fixed = f"  same draw every step: {old.score:.3f} (return {old.mean_return:.0f})"
         rows.append(row)
         print(f"{done:6d} updates  loss {row['loss']:.4f}  score {row['score']:.3f} "
-              f"(return {row['mean_return']:.0f})  [{train_s:.0f} s train, {row['eval_s']:.0f} s eval]", flush=True)
+              f"(return {row['mean_return']:.0f}){fixed}  [{train_s:.0f} s train, {row['eval_s']:.0f} s eval]",
+              flush=True)
     evaluator.close()
     if args.json:
         with open(args.json, "w") as out:
             json.dump({"args": vars(args), "dataset": dataset_id, "config": config, "rows": rows}, out, indent=1,
                       default=str)
+
+
+def _evaluate_with_one_fixed_draw(evaluator, method, task):
+    """Evaluate with no per-evaluation noise stream: ComposedMethod.act then seeds a fresh
+    generator at every call, the same draw at every env step (reaches into a private
+    attribute on purpose: the harness itself no longer offers this)."""
+    begin = method.begin_episodes
+
+    def without_stream(count, task_id):
+        begin(count, task_id)
+        method._generator = None
+
+    method.begin_episodes = without_stream
+    try:
+        return evaluator.evaluate_task(method, task)
+    finally:
+        method.begin_episodes = begin
 
 
 if __name__ == "__main__":
