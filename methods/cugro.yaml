@@ -29,6 +29,7 @@ strategy:
     lr: 1.0e-4                  # CuGRO: --lr 1e-4 (Adam)
     batch_size: 4096            # CuGRO: --batch_size 4096
     grad_clip: 1.0              # CuGRO: clip_grad_norm_ 1.0
+    clip_denoised: data         # corl-bench: x0 clipped to the range of the states trained on (CuGRO's DPM-Solver does not clip; see deviations)
   behavior_generator:           # CuGRO: the same network family and training settings as the state generator
     hidden: [512, 256, 128]     # CuGRO GenerateNet / ScoreNet: residual blocks 512, 256, 128 (down), 256, 512 (up)
     embed_dim: 128              # CuGRO: step and condition embeddings of width 128
@@ -40,6 +41,7 @@ strategy:
     lr: 1.0e-4                  # CuGRO: --lr 1e-4 (Adam)
     batch_size: 4096            # CuGRO: --batch_size 4096
     grad_clip: 1.0              # CuGRO: clip_grad_norm_ 1.0
+    clip_denoised: data         # corl-bench: x0 clipped to the range of the actions trained on (CuGRO clips the sampled actions to [-1, 1])
 overrides: {}
 presets:                        # the generators' CPU scaling (the learner's is in its part file)
   smoke: {strategy.state_generator.hidden: [32, 16], strategy.state_generator.embed_dim: 16,

@@ -39,6 +39,7 @@ strategy:
     lr: 1.0e-4                  # t-DGR: --lr 1e-4 (Adam)
     batch_size: 32              # t-DGR: --batch_size 32
     grad_clip: null             # t-DGR: max_grad_norm None
+    clip_denoised: data         # t-DGR clips x0 to [-1, 1], its data's range; corl-bench's normalized states have none: the per-dimension range of what the generator trained on
 overrides: {}
 presets:                        # the generator's CPU scaling (the learner's is in its part file)
   smoke: {strategy.generator.dim: 8, strategy.generator.dim_mults: [1, 2], strategy.generator.n_diffusion_steps: 20, strategy.generator.sampler: ddim,
@@ -61,7 +62,7 @@ deviations:
   - "t-dgr: the trajectory time is embedded like the diffusion step and concatenated into every block's embedding; t-DGR adds its own embedding after each block's second convolution. Start steps come from the windows the generator saw (1 + the latest, t-DGR's maxi)"
   - "no linear attention in the U-Net (t-DGR's TemporalUnet has it; corl-bench reuses the diffuser learner's U-Net), no gradient accumulation (t-DGR: 2) and no mixed precision"
   - "with the diffuser learner the generator produces windows of the learner's horizon (8) plus one channel with the window's normalized return-to-go (the return-conditioned planner needs it), and the previous learner labels a window's first transition with its inverse dynamics; t-DGR's BC learner (variant -bc) needs neither"
-  - "states are Gaussian-normalized per task and x0 is not clipped; t-DGR uses raw Meta-World states and clips x0 to [-1, 1]"
+  - "states are Gaussian-normalized per task and x0 is clipped to the per-dimension range of the windows the generator trained on (the union over tasks); t-DGR uses raw Meta-World states and clips x0 to [-1, 1]"
   - "t-dgr-bc uses the shared BC learner (CW's 256x4 with LayerNorm, lr 1e-3, batch 128), not t-DGR's 512x4 ReLU MLP (lr 1e-4, batch 32), so that the strategy is the only difference between baselines"
   - "smoke and quick presets: a narrow U-Net (two levels at smoke), K = 20 / 100 with DDIM (stride 10) instead of 1000 ancestral steps, and warmup_ratio 1 (CPU budget)"
 search_space:                   # Optuna ranges (fairness issue): around the published ratios

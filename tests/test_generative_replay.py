@@ -200,3 +200,28 @@ def test_a_guarded_run_of_dgr_writes_its_generator_into_the_footprint(cw3, cw3_s
     assert outcome.status == "finished"
     footprint = json.loads((tmp_path / "run" / "compute.json").read_text())["footprint"]
     assert footprint["models"] == 2 and footprint["retained_samples"] == 0 and footprint["retained_bytes"] > 0
+
+
+def test_generator_clips_x0_to_the_range_it_trained_on():
+    """clip_denoised "data": a generator that learned nothing useful (one update on data in
+    [0, 1]) still samples inside the trained per-dimension range; "none" does not."""
+    from corl_bench.methods.generators import DiffusionGenerator
+
+    config = {"hidden": [16], "embed_dim": 8, "n_diffusion_steps": 20, "ddim_stride": 5, "ema": False}
+    torch.manual_seed(0)
+    x = torch.rand(64, 1, 3) * torch.tensor([1.0, 2.0, 0.5])  # dimension d in [0, high_d]
+    condition = torch.zeros(64, 2)
+    samples = {}
+    for clip in ("data", "none"):
+        torch.manual_seed(1)
+        generator = DiffusionGenerator(3, 2, {**config, "clip_denoised": clip})
+        generator.update(generator.make_optimizer(), x, condition)
+        samples[clip] = generator.sample(condition, generator=torch.Generator().manual_seed(2))
+        if clip == "data":
+            assert torch.equal(generator.data_low, x.amin(dim=(0, 1)))
+            assert torch.equal(generator.data_high, x.amax(dim=(0, 1)))
+    low, high = x.amin(dim=(0, 1)), x.amax(dim=(0, 1))
+    assert ((samples["data"] >= low) & (samples["data"] <= high)).all()
+    assert not ((samples["none"] >= low) & (samples["none"] <= high)).all()
+    with pytest.raises(ValueError, match="clip_denoised"):
+        DiffusionGenerator(3, 2, {**config, "clip_denoised": "yes"})

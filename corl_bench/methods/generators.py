@@ -11,6 +11,7 @@ behavior generator).
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from torch import nn
@@ -40,6 +41,7 @@ DEFAULTS: dict = {
     "lr": 1.0e-4,                 # t-DGR / CuGRO: Adam 1e-4
     "batch_size": 32,             # t-DGR: 32
     "grad_clip": None,
+    "clip_denoised": "data",      # corl-bench: x0 clipped to the per-dimension range of everything trained on; none = no clip
 }
 
 
@@ -72,6 +74,17 @@ class DiffusionGenerator(nn.Module):
                                            clip_denoised=False, model=self.net, own_model=False,
                                            inpaint_first=False, loss_type=str(cfg["loss"]))
         self.num_updates = 0
+        # clip_denoised "data": x0 is clipped at every denoising step to the per-dimension range
+        # of every x the generator trained on (the union over conditions), as the diffuser
+        # learner clips to its tasks' ranges: the first step from t = K-1 scales the epsilon
+        # error by sqrt(1 - a) / sqrt(a) (2029 at K = 100), which no trained range contains
+        clip = cfg["clip_denoised"]
+        if clip not in ("data", "none", False, None):
+            raise ValueError(f"generator clip_denoised must be data or none, not {clip!r}")
+        self.clip_to_data = clip == "data"
+        if self.clip_to_data:
+            self.register_buffer("data_low", torch.full((self.transition_dim,), math.inf))
+            self.register_buffer("data_high", torch.full((self.transition_dim,), -math.inf))
 
     def make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.net.parameters(), lr=float(self.config["lr"]))
@@ -82,6 +95,10 @@ class DiffusionGenerator(nn.Module):
     def update(self, optimizer: torch.optim.Optimizer, x: torch.Tensor, condition: torch.Tensor) -> float:
         """One optimizer step on (x, condition), then the EMA step."""
         self.net.train()
+        if self.clip_to_data:
+            flat = x.detach().reshape(-1, x.shape[-1])
+            torch.minimum(self.data_low, flat.amin(dim=0).to(self.data_low.dtype), out=self.data_low)
+            torch.maximum(self.data_high, flat.amax(dim=0).to(self.data_high.dtype), out=self.data_high)
         loss = self.loss(x, condition)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -104,12 +121,15 @@ class DiffusionGenerator(nn.Module):
         model = self.ema_net if self.ema_net is not None else self.net
         model.eval()
         batch = condition.shape[0]
+        bounds = None
+        if self.clip_to_data and bool(torch.isfinite(self.data_low).all()):
+            bounds = (self.data_low, self.data_high)  # broadcast over (B, H, D)
         if self.config["sampler"] == "ancestral":
             out = self.diffusion.p_sample_loop(None, condition, 1.0, generator=generator, model=model,
-                                               batch_size=batch)
+                                               batch_size=batch, bounds=bounds)
         elif self.config["sampler"] == "ddim":
             out = self.diffusion.ddim_sample(None, condition, int(self.config["ddim_stride"]), 1.0,
-                                             generator=generator, model=model, batch_size=batch)
+                                             generator=generator, model=model, batch_size=batch, bounds=bounds)
         else:
             raise ValueError(f"generator sampler must be ddim or ancestral, not {self.config['sampler']}")
         model.train()
