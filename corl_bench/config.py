@@ -216,7 +216,19 @@ RANGES: dict[str, tuple[float, str]] = {
 }
 
 
+# run keys that take one of a few words (the fast path: corl_bench/methods/accel.py)
+def _choices() -> dict[str, tuple[str, ...]]:
+    from corl_bench.methods.accel import COMPILE_MODES, PRECISIONS
+
+    return {"run.precision": PRECISIONS, "run.compile": COMPILE_MODES}
+
+
 def check_ranges(config: dict) -> None:
+    for dotted, valid in _choices().items():
+        section, key = dotted.split(".")
+        value = config.get(section, {}).get(key)
+        if value is not None and value not in valid:
+            raise UsageError(f"{dotted} must be one of {', '.join(valid)}, got {value!r}")
     flat = flatten({k: v for k, v in config.items() if k != "provenance"})
     for dotted, value in flat.items():
         if not isinstance(value, (int, float)) or isinstance(value, bool):
@@ -249,7 +261,8 @@ def resolve_config(
     preset_spec = get_preset(preset)
     config = {section: copy.deepcopy(card.get(section) or {}) for section in CONFIG_SECTIONS}
     config["method"]["name"] = name
-    config["run"] = {**copy.deepcopy(preset_spec["run"]), "quality": None, "reference_scores": None, **config["run"]}
+    config["run"] = {**copy.deepcopy(preset_spec["run"]), "quality": None, "reference_scores": None,
+                     "precision": "fp32", "compile": "off", **config["run"]}  # the fast path: methods/accel.py
     # where each task's data comes from: null = the dataset corl-bench builds
     config["data"] = {"sources": {task.name: task.source for task in sequence.tasks}}
     overrides = (card.get("overrides") or {}).get(sequence.name, {})

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from corl_bench.errors import NonFiniteLoss
+from corl_bench.methods.accel import FastPath
 from corl_bench.methods.align import ALIGNMENTS
 from corl_bench.methods.base import Footprint, Method
 from corl_bench.methods.optim import adam
@@ -39,6 +40,8 @@ class ComposedMethod(Method):
         self._task: TaskSpec | None = None
         self._data: TaskData | None = None
         self._steps_per_task = int(config["run"]["steps_per_task"])
+        # precision, compilation and pinned copies (off by default: plain fp32 eager)
+        self.fast = FastPath(device, config["run"].get("precision", "fp32"), config["run"].get("compile", "off"))
         self.strategy.setup()
         self.needs_task_id = self.strategy.needs_task_id or self.strategy.learner_for(0).needs_task_id
 
@@ -58,7 +61,6 @@ class ComposedMethod(Method):
     def aligned_batch(self, data: TaskData, rng: np.random.Generator, batch_size: int, position: int):
         """A training batch in the aligned space: transitions, or state windows for
         sequence learners (``batch_kind = "windows"``)."""
-        device = self.device
         align = self.alignment
         kind = getattr(self.learner_cls, "batch_kind", "transitions")
         discount = float(self.learner_config.get("discount", 1.0))
@@ -85,7 +87,7 @@ class ComposedMethod(Method):
             batch["obs"] = batch["observations"]
             batch["next_obs"] = align.observations(raw["next_observations"], task_id)
             batch["returns"] = raw["returns"]
-        return {key: torch.as_tensor(value, device=device) for key, value in batch.items()}
+        return {key: self.fast.tensor(value) for key, value in batch.items()}
 
     # the Method contract -----------------------------------------------------------------
     def begin_task(self, task: TaskSpec, data: TaskData) -> int:
@@ -103,12 +105,15 @@ class ComposedMethod(Method):
     def train_steps(self, steps: int) -> dict[str, float]:
         learner = self.strategy.learner_for(self._task.index)
         learner.train()
+        self.fast.compile(learner)
         batch_size = int(self.learner_config.get("batch_size", 256))
         grad_clip = self.learner_config.get("grad_clip")
         total = 0.0
         for step in range(steps):
             batch = self.strategy.batch(self._data, self.rng, batch_size)
-            loss = learner.loss(batch) + self.strategy.penalty(learner)
+            with self.fast.autocast():
+                loss = learner.loss(batch)
+            loss = loss.float() + self.strategy.penalty(learner)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.strategy.after_backward(learner)
@@ -161,30 +166,36 @@ class ComposedMethod(Method):
             learner.eval()
         if getattr(self, "_history", None) is not None:
             return self._act_on_history(learner, observations, task_id)
-        aligned = torch.as_tensor(self.alignment.observations(observations, task_id), device=self.device)
+        self.fast.compile(learner)
+        aligned = self.fast.tensor(self.alignment.observations(observations, task_id))
         task = None
         if task_id is not None:  # task-aware: a learner may use it (conditioning, a diffuser's per-task clip range)
             task = torch.full((aligned.shape[0],), int(task_id), dtype=torch.long, device=self.device)
         generator = self._generator
         if generator is None:  # acting outside an evaluation: the stream an evaluation starts with
             generator = self._noise_stream(task_id)
-        actions = learner.predict(aligned, task, generator=generator).cpu().numpy()
+        with self.fast.autocast():
+            actions = learner.predict(aligned, task, generator=generator)
+        actions = actions.float().cpu().numpy()
         return self.alignment.decode_actions(actions, task_id)
 
     def _act_on_history(self, learner, observations: np.ndarray, task_id: int | None) -> np.ndarray:
         history = self._history
         history.push_observation(self.alignment.observations(observations, task_id))
-        device = self.device
+        tensor = self.fast.tensor
         segment = {
-            "observations": torch.as_tensor(history.observations, device=device),
-            "actions": torch.as_tensor(history.actions, device=device),
-            "returns_to_go": torch.as_tensor(history.returns_to_go, device=device),
-            "rewards": torch.as_tensor(history.rewards, device=device),
-            "timesteps": torch.as_tensor(history.timesteps, device=device),
-            "mask": torch.as_tensor(history.mask(), device=device),
-            "task": torch.full((len(observations),), int(task_id or 0), dtype=torch.long, device=device),
+            "observations": tensor(history.observations),
+            "actions": tensor(history.actions),
+            "returns_to_go": tensor(history.returns_to_go),
+            "rewards": tensor(history.rewards),
+            "timesteps": tensor(history.timesteps),
+            "mask": tensor(history.mask()),
+            "task": torch.full((len(observations),), int(task_id or 0), dtype=torch.long, device=self.device),
         }
-        aligned = learner.predict_segment(segment).cpu().numpy()
+        self.fast.compile(learner)
+        with self.fast.autocast():
+            aligned = learner.predict_segment(segment)
+        aligned = aligned.float().cpu().numpy()
         history.set_last_action(aligned)
         return self.alignment.decode_actions(aligned, task_id)
 
