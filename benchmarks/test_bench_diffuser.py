@@ -121,3 +121,33 @@ def test_adam_step(benchmark, size, implementation):
         optimizer = torch.optim.Adam(params, lr=2e-4)
     benchmark.extra_info["parameters"] = sum(p.numel() for p in params)
     benchmark(optimizer.step)
+
+
+@pytest.mark.parametrize("compile_mode", ["off", "default"])
+@pytest.mark.parametrize("part", ["update", "act"])
+def test_compiled_quick(benchmark, part, compile_mode):
+    """The fast path's ``run.compile`` on the quick-size learner (one CPU thread): one update
+    (batch 32) or one action generation for 5 envs (10 DDIM steps), eager against
+    ``torch.compile``d networks. The first call (the compilation, minutes on this CPU) is
+    outside the timing and recorded as ``first_call_s``; the ratio of the two means is the
+    speed-up."""
+    import time
+
+    from corl_bench.methods.accel import FastPath
+
+    learner = _learner("quick")
+    FastPath("cpu", "fp32", compile_mode).compile(learner)
+    if part == "update":
+        call = _update_step(learner, _batch(CONFIGS["quick"]["horizon"]))
+    else:
+        learner.eval()
+        observations = torch.rand(5, OBS) * 2 - 1
+        generator = torch.Generator().manual_seed(0)
+
+        def call():
+            learner.predict(observations, generator=generator)
+    started = time.perf_counter()
+    call()
+    benchmark.extra_info["first_call_s"] = time.perf_counter() - started
+    benchmark.pedantic(call, rounds=5, iterations=2)
+    benchmark.extra_info["compile"] = compile_mode
