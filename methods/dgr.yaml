@@ -32,6 +32,7 @@ strategy:
     loss: l1                    # t-DGR: loss_type 'l1' on the noise
     sampler: ancestral          # t-DGR: the full ancestral chain (p_sample_loop)
     ddim_stride: 20             # corl-bench: used with sampler ddim (presets smoke, quick)
+    ddim_eta: 1.0               # corl-bench: with sampler ddim, stochastic DDIM (as the diffuser learner's; measured below)
     ema: true                   # t-DGR: samples come from the EMA generator ...
     ema_decay: 0.995            # ... decay 0.995 ...
     ema_every: 10               # ... every 10 steps ...
@@ -56,6 +57,16 @@ variants:                       # named variants: <name>-bc (MLP learner, t-DGR'
     description: "DGR (QSA alignment, as vqcd)"
     parts: [_qsa_alignment.yaml]
     set: {method.alignment: vq}
+# Generator fidelity at quick (`python benchmarks/scripts/generator_fidelity.py --method dgr --steps 0
+# --end-task --set run.steps_per_task=4000`: the generator alone, 4000 updates on Hopper-v5 medium,
+# 2000 generated against 2000 real windows; W1 = mean per-dimension Wasserstein distance in
+# normalized units, std ratio = generated / real, geometric mean over dims; one seed; the eta 0
+# rows with --set strategy.generator.ddim_eta=0):
+#   x0 not clipped, eta 0:         W1 4.58, std ratio 7.30, 71% of values outside the real range, max |x| 31.8 (real 4.6)
+#   clip_denoised data, eta 0:     W1 1.04, std ratio 1.91, 14% outside
+#   clip data, eta 0, lr 3e-4 / 1e-3: W1 1.23 / 1.38 (a higher lr is worse)
+#   clip data, eta 0, dim 32:      W1 0.89, std ratio 1.73 (1.7x the update time)
+#   clip data, eta 1 (the card):   W1 0.82, std ratio 1.68, 9% outside
 deviations:
   - "the generated replay is fixed per task: the pool is generated once at the task's start by the generator and learner as they ended the previous task (as t-DGR), then mixed into every batch at exactly replay_ratio (t-DGR draws uniformly from the concatenated dataset: the same share in expectation)"
   - "the task one-hot enters the U-Net through a condition MLP next to the diffusion-step embedding; t-DGR concatenates it to the window as extra channels"
@@ -64,7 +75,7 @@ deviations:
   - "with the diffuser learner the generator produces windows of the learner's horizon (8) plus one channel with the window's normalized return-to-go (the return-conditioned planner needs it), and the previous learner labels a window's first transition with its inverse dynamics; t-DGR's BC learner (variant -bc) needs neither"
   - "states are Gaussian-normalized per task and x0 is clipped to the per-dimension range of the windows the generator trained on (the union over tasks); t-DGR uses raw Meta-World states and clips x0 to [-1, 1]"
   - "t-dgr-bc uses the shared BC learner (CW's 256x4 with LayerNorm, lr 1e-3, batch 128), not t-DGR's 512x4 ReLU MLP (lr 1e-4, batch 32), so that the strategy is the only difference between baselines"
-  - "smoke and quick presets: a narrow U-Net (two levels at smoke), K = 20 / 100 with DDIM (stride 10) instead of 1000 ancestral steps, and warmup_ratio 1 (CPU budget)"
+  - "smoke and quick presets: a narrow U-Net (two levels at smoke), K = 20 / 100 with stochastic DDIM (stride 10, eta 1) instead of 1000 ancestral steps, and warmup_ratio 1 (CPU budget)"
 search_space:                   # Optuna ranges (fairness issue): around the published ratios
   strategy.replay_ratio: {type: float, low: 0.5, high: 0.95}            # Shin et al. 0.5, DGR 0.85, t-DGR 0.9
   strategy.generator.lr: {type: float, low: 3.0e-5, high: 3.0e-4, log: true}   # around t-DGR's 1e-4

@@ -34,6 +34,7 @@ DEFAULTS: dict = {
     "loss": "l1",                 # t-DGR: loss_type 'l1'
     "sampler": "ddim",            # ddim (every ``ddim_stride``-th step) or ancestral (all K steps)
     "ddim_stride": 20,
+    "ddim_eta": 0.0,              # 0: deterministic DDIM given the initial noise; 1: DDPM-like fresh noise at every step
     "ema": True,                  # t-DGR samples from its EMA model
     "ema_decay": 0.995,
     "ema_every": 10,
@@ -129,7 +130,8 @@ class DiffusionGenerator(nn.Module):
                                                batch_size=batch, bounds=bounds)
         elif self.config["sampler"] == "ddim":
             out = self.diffusion.ddim_sample(None, condition, int(self.config["ddim_stride"]), 1.0,
-                                             generator=generator, model=model, batch_size=batch, bounds=bounds)
+                                             generator=generator, model=model, batch_size=batch, bounds=bounds,
+                                             eta=float(self.config["ddim_eta"]))
         else:
             raise ValueError(f"generator sampler must be ddim or ancestral, not {self.config['sampler']}")
         model.train()
