@@ -15,6 +15,7 @@ PRESETS: dict[str, dict] = {
             "eval_every": 0,          # 0: evaluate at the end of each task only
             "eval_episodes": 2,
             "num_envs": 2,
+            "eval_unseen": True,            # evaluate tasks not trained yet (R's upper triangle)
             "dataset_episodes": 4,          # Meta-World: episodes per task
             "dataset_transitions": 2_000,   # MuJoCo / Ant-dir: transitions per task
             "pretrain_steps": 20,           # backbone pre-training (L2M), all pre-training tasks together
@@ -27,6 +28,7 @@ PRESETS: dict[str, dict] = {
             "eval_every": 1000,
             "eval_episodes": 5,
             "num_envs": 5,
+            "eval_unseen": False,           # no metric reads R's upper triangle; it was 62% of a diffuser job's eval env steps on d4rl-m
             "dataset_episodes": 50,
             "dataset_transitions": 200_000,
             "pretrain_steps": 5_000,
@@ -39,6 +41,7 @@ PRESETS: dict[str, dict] = {
             "eval_every": 10_000,
             "eval_episodes": 10,
             "num_envs": 10,
+            "eval_unseen": True,
             "dataset_episodes": 1000,
             "dataset_transitions": 1_000_000,  # D4RL: 1M transitions for medium and expert
             "pretrain_steps": 1_000_000,       # L2M: 1M pre-training steps

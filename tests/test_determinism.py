@@ -20,3 +20,35 @@ def test_same_seed_gives_identical_matrix_and_curves(cw3, cw3_smoke_data, tmp_pa
     # curves carry mean returns to 6 decimals, so a different seed really does change them
     other = _run(cw3, cw3_smoke_data, data, tmp_path / "c", seed=1)
     assert other[1] != first[1]
+
+
+def test_skipping_unseen_tasks_leaves_every_evaluated_cell_and_the_training_unchanged(cw3, cw3_smoke_data, tmp_path):
+    """run.eval_unseen false (the quick preset's): R's upper triangle is nan and absent from
+    the curves, and everything else is exactly what the full evaluation gives (evaluations
+    draw from their own seeded streams, so skipping some changes nothing else)."""
+    import numpy as np
+
+    from corl_bench.metrics import average_performance, backward_transfer, forgetting
+    from corl_bench.results import read_matrix
+
+    data = load_datasets(cw3, cw3_smoke_data)
+    runs = {}
+    for unseen in (True, False):
+        config = resolve_config("finetune", cw3, "smoke", ["run.steps_per_task=30", "run.eval_every=15",
+                                                           f"run.eval_unseen={str(unseen).lower()}"])
+        path = tmp_path / str(unseen)
+        run_method("finetune", cw3, 0, config, data, cw3_smoke_data, path, progress=False)
+        runs[unseen] = (read_matrix(path / "matrix.csv"), (path / "curves.csv").read_text().splitlines())
+    (last_all, best_all, _), curves_all = runs[True]
+    (last_seen, best_seen, _), curves_seen = runs[False]
+    lower = np.tril(np.ones_like(last_all, dtype=bool))
+    for full, seen in ((last_all, last_seen), (best_all, best_seen)):
+        assert np.isfinite(full).all()
+        np.testing.assert_array_equal(seen[lower], full[lower])
+        assert np.isnan(seen[~lower]).all()
+    for metric in (average_performance, forgetting, backward_transfer):
+        assert metric(last_seen) == metric(last_all)
+    header = curves_all[0].split(",")
+    phase, task = header.index("phase"), header.index("eval_task")
+    kept = [row for row in curves_all[1:] if int(row.split(",")[task]) <= int(row.split(",")[phase])]
+    assert curves_seen[1:] == kept

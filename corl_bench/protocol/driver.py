@@ -149,15 +149,22 @@ def run_method(
     train_seconds = 0.0
     global_step = 0
 
+    # run.eval_unseen false: tasks after the current one are not evaluated (R's upper triangle
+    # stays nan); no metric reads it (AP, forgetting, BWT: R[k, i] for k >= i; FWT: task i's
+    # curve in its own phase), and it is most of the evaluation time at the quick preset
+    eval_unseen = bool(run.get("eval_unseen", True))
+
     def evaluate(phase: int, step_in_task: int) -> np.ndarray:
         with guarded(set()):  # evaluation reads no dataset
-            scores = evaluator.evaluate(method)
+            scores = evaluator.evaluate(method, None if eval_unseen else phase + 1)
         for j, result in enumerate(scores):
             curves.append({"phase": phase, "step_in_task": step_in_task, "global_step": global_step,
                            "eval_task": j, "score": result.score, "mean_return": result.mean_return,
                            "episodes": result.episodes, "normalized": result.normalized})
         log(f"eval phase={phase} step={step_in_task} scores=" + " ".join(f"{r.score:.3f}" for r in scores))
-        return np.array([r.score for r in scores])
+        row = np.full(count, np.nan)
+        row[: len(scores)] = [r.score for r in scores]
+        return row
 
     first = 0
     if checkpoint is not None:  # continue after the last finished task, as if never stopped
@@ -181,7 +188,7 @@ def run_method(
             handle = _open_handle(method, sequence, i, datasets)
             allowed = set(dataset_ids.values()) if method.needs_all_data else {dataset_ids[task.name]}
             log(f"task {i} {task.name}: begin ({sum(handle.sizes())} transitions)")
-            best_row = np.full(count, -np.inf)
+            best_row = np.full(count, np.nan)  # fmax keeps a score over nan, nan where nothing was evaluated
             with guarded(allowed):
                 steps = method.begin_task(task, handle)
                 chunk = int(run["eval_every"]) or steps

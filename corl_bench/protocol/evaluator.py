@@ -90,8 +90,9 @@ class Evaluator:
             self._envs[task.index] = make_vector_env(task, self.num_envs, self.asynchronous)
         return self._envs[task.index]
 
-    def evaluate(self, method) -> list[TaskScore]:
-        tasks = tqdm(self.sequence.tasks, desc="evaluate", unit="task", leave=False,
+    def evaluate(self, method, count: int | None = None) -> list[TaskScore]:
+        """The first ``count`` tasks of the sequence (all by default), in order."""
+        tasks = tqdm(self.sequence.tasks[:count], desc="evaluate", unit="task", leave=False,
                      disable=not self.progress)
         return [self.evaluate_task(method, task) for task in tasks]
 
