@@ -25,6 +25,7 @@ strategy:
     loss: l2                    # CuGRO: denoising score matching (equivalent to the epsilon MSE)
     sampler: ddim               # corl-bench: DDIM ...
     ddim_stride: 10             # ... 100 steps (CuGRO: DPM-Solver, --diffusion_steps 100)
+    ddim_eta: 0.0               # corl-bench: deterministic DDIM given the initial noise (DPM-Solver is deterministic too)
     ema: false                  # CuGRO: no EMA
     lr: 1.0e-4                  # CuGRO: --lr 1e-4 (Adam)
     batch_size: 4096            # CuGRO: --batch_size 4096
@@ -37,6 +38,7 @@ strategy:
     loss: l2                    # CuGRO: denoising score matching (equivalent to the epsilon MSE)
     sampler: ddim               # corl-bench: DDIM ...
     ddim_stride: 10             # ... 100 steps (CuGRO: DPM-Solver, --diffusion_steps 100)
+    ddim_eta: 0.0               # corl-bench: deterministic DDIM given the initial noise (DPM-Solver is deterministic too)
     ema: false                  # CuGRO: no EMA
     lr: 1.0e-4                  # CuGRO: --lr 1e-4 (Adam)
     batch_size: 4096            # CuGRO: --batch_size 4096
@@ -52,7 +54,16 @@ presets:                        # the generators' CPU scaling (the learner's is 
   quick: {strategy.state_generator.hidden: [256, 128, 64], strategy.state_generator.n_diffusion_steps: 100,
           strategy.state_generator.batch_size: 256, strategy.behavior_generator.hidden: [256, 128, 64],
           strategy.behavior_generator.n_diffusion_steps: 100, strategy.behavior_generator.batch_size: 256,
-          strategy.samples_per_task: 5000}
+          strategy.behavior_generator.lr: 1.0e-3, strategy.behavior_generator.ddim_eta: 1.0,
+          strategy.samples_per_task: 5000}   # the behavior generator's lr and eta: measured below
+# Why the quick behavior generator differs (lr 1e-3, stochastic DDIM): its replayed labels were
+# the weak link. `python benchmarks/scripts/generator_fidelity.py --method cugro --steps 2000`
+# (Hopper-v5 medium, 2000 updates, 2000 real states; one seed): the state generator is close
+# (W1 0.144, std ratio 0.89), but the behavior generator's actions for real states had an MSE
+# to the data's actions of 0.234 at CuGRO's lr 1e-4 with deterministic DDIM, against 0.050 for
+# the BC policy's (a sampler pays the data's own action noise on top); 0.199 with eta 1, 0.144
+# with lr 1e-3, 0.119 with both. In the d4rl-m quick run with the old labels Hopper fell from
+# 0.305 to 0.023 after Walker2d despite the replay.
 variants:                       # -vq: QSA alignment (a -bc variant would be this card: cugro learns pairs, so it uses the MLP learner already)
   vq:
     description: "CuGRO (QSA alignment, as vqcd)"
@@ -65,8 +76,8 @@ deviations:
   - "the generated pool is fixed per task (generated once at the task's start, as CuGRO) and mixed into every batch at exactly the replay share (CuGRO draws uniformly from the concatenation: the same share in expectation)"
   - "states are Gaussian-normalized per task (CuGRO: min-max to [-1, 1]); generated actions are clipped to [-1, 1] as CuGRO's, generated states are not clipped"
   - "the behavior generator models the padded action vector; padded dimensions are zeros in the data and are masked out of the policy's loss"
-  - "smoke and quick presets: narrower MLPs, K = 20 / 100 with 2 / 10 DDIM steps, batch 32 / 256 and at most 256 / 5000 generated pairs per past task (CPU budget)"
+  - "smoke and quick presets: narrower MLPs, K = 20 / 100 with 2 / 10 DDIM steps, batch 32 / 256 and at most 256 / 5000 generated pairs per past task (CPU budget); at quick the behavior generator trains at lr 1e-3 (CuGRO 1e-4, for 600 epochs) and samples with stochastic DDIM (measured above)"
 search_space:                   # Optuna ranges (fairness issue)
   strategy.replay_ratio: {type: float, low: 0.5, high: 0.9}        # CuGRO's k / (k + 1) spans 0.5 (task 2) to 0.9 (task 10)
-  strategy.behavior_generator.lr: {type: float, low: 3.0e-5, high: 3.0e-4, log: true}   # around CuGRO's 1e-4
+  strategy.behavior_generator.lr: {type: float, low: 3.0e-5, high: 1.0e-3, log: true}   # CuGRO 1e-4 up to the quick preset's measured 1e-3
   learner.lr: {type: float, low: 1.0e-4, high: 3.0e-3, log: true}  # around CW's 1e-3

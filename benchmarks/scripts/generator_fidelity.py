@@ -10,7 +10,9 @@ Per state dimension of the task (padding excluded) it prints:
 - ``W1``: the 1-D Wasserstein distance between the generated and real marginals (mean over dims);
 - ``std ratio``: generated std / real std (geometric mean over dims; 1 is right);
 - ``outside``: the share of generated values outside the real sample's [min, max];
-- ``max |x|``: the largest generated magnitude (real: printed beside it).
+- ``max |x|``: the largest generated magnitude (real: printed beside it);
+- cugro: the action MSE of its behavior generator's labels for real states, next to the
+  policy's own.
 
 Example (the generator's x0 clip, on Hopper-v5 medium at quick):
 
@@ -104,6 +106,20 @@ def main() -> None:
         generated = strategy.state_generator.sample(condition, generator=noise)[:, 0].cpu().numpy()
         real, generated = np.asarray(real)[:, mask], generated[:, mask]
         generator = strategy.state_generator
+        # the replayed labels: the behavior generator's actions for real states, against the
+        # data's actions and against the policy's own (the BC learner's) error on the same rows
+        aligned = torch.as_tensor(method.alignment.observations(raw["observations"], task.index))
+        actions, action_mask = method.alignment.actions(raw["actions"], task.index)
+        actions, action_mask = torch.as_tensor(actions), torch.as_tensor(action_mask)
+        labels = strategy.behavior_generator.sample(aligned, generator=noise)[:, 0].clamp(-1.0, 1.0)
+        learner = strategy.learner_for(task.index).eval()
+        with torch.no_grad():
+            policy = learner.predict(aligned, torch.full((len(aligned),), task.index), generator=None)
+
+        def error(predicted):
+            return float((((predicted - actions) ** 2) * action_mask).sum() / action_mask.sum())
+
+        label_errors = (error(labels), error(policy))
     sample_s = time.perf_counter() - started
     stats = _compare(generated, real)
     print(f"{args.method} on {task.name}, {args.steps} updates (+ warm-up: {args.end_task}), learner loss {loss:.4f}, "
@@ -111,6 +127,9 @@ def main() -> None:
           f"{train_s:.0f} s training, {sample_s:.1f} s sampling {args.samples}")
     print(f"  W1 {stats['W1']:.3f}  std ratio {stats['std_ratio']:.3f}  outside {stats['outside']:.4f}  "
           f"max |x| {stats['max_abs']:.2f} (real {stats['real_max_abs']:.2f})")
+    if not hasattr(strategy, "real_windows"):
+        print(f"  action MSE on real states: behavior generator {label_errors[0]:.4f}, "
+              f"the policy {label_errors[1]:.4f}")
 
 
 if __name__ == "__main__":
