@@ -53,16 +53,16 @@ def test_generator_update(benchmark, which):
         horizon = int(_config("dgr")["learner"]["horizon"])
         # the diffuser learner's windows plus the return channel, conditioned on the task one-hot
         args, kwargs = (OBS + 1, TASKS, strategy["generator"]), {"horizon": horizon, "network": "unet"}
-        x, condition = torch.randn(int(strategy["generator"]["batch_size"]), horizon, OBS + 1), None
+        x = torch.randn(int(strategy["generator"]["batch_size"]), horizon, OBS + 1)
     else:
         strategy = _config("cugro")["strategy"]
         part = strategy["state_generator" if which == "cugro-state" else "behavior_generator"]
         dim, cond = (OBS, TASKS) if which == "cugro-state" else (ACT, OBS)
         args, kwargs = (dim, cond, part), {"network": "mlp"}
-        x, condition = torch.randn(int(part["batch_size"]), 1, dim), None
+        x = torch.randn(int(part["batch_size"]), 1, dim)
     torch.manual_seed(0)
     generator = DiffusionGenerator(*args, **kwargs)
-    condition = torch.randn(x.shape[0], generator.condition_dim)
+    condition = torch.randn(x.shape[0], generator.condition_dim)  # the cost does not depend on its values
     optimizer = generator.make_optimizer()
     generator.update(optimizer, x, condition)
     benchmark(lambda: generator.update(optimizer, x, condition))

@@ -54,8 +54,13 @@ def test_bf16_trains_and_acts_close_to_fp32(name):
 
 
 def test_compiled_learner_matches_eager_and_keeps_its_state_dict_keys():
+    import torch._dynamo.utils as dynamo_utils
+
     loss_eager, actions_eager = _trained("finetune")
+    frames = dynamo_utils.counters["frames"]["ok"]
     loss_compiled, actions_compiled = _trained("finetune", ["run.compile=default"])
+    # Dynamo really compiled something (nn.Module.compile, tried first, compiled nothing in torch 2.13)
+    assert dynamo_utils.counters["frames"]["ok"] > frames
     assert loss_compiled == pytest.approx(loss_eager, rel=1e-4)
     np.testing.assert_allclose(actions_compiled, actions_eager, atol=1e-5)
     learner = torch.nn.Sequential(torch.nn.Linear(2, 2))

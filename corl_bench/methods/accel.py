@@ -42,7 +42,6 @@ class FastPath:
         self.precision = precision
         self.compile_mode = compile_mode
         self.pinned = self.device_type == "cuda"
-        self._compiled: set[int] = set()
 
     def autocast(self):
         """The context of every learner forward pass (a no-op at fp32)."""
@@ -51,13 +50,15 @@ class FastPath:
         return torch.autocast(device_type=self.device_type, dtype=torch.bfloat16)
 
     def compile(self, module: torch.nn.Module) -> None:
-        """Compile each child network of ``module`` in place, once (a no-op when off)."""
-        if self.compile_mode == "off" or id(module) in self._compiled:
+        """Compile each child network of ``module`` in place, once (a no-op when off). The mark
+        lives on the module itself: a set of ids could match a new learner that reuses a
+        collected one's id (``separate`` builds one learner per task)."""
+        if self.compile_mode == "off" or getattr(module, "_corl_compiled", False):
             return
         for child in module.children():
             if any(True for _ in child.parameters()):
                 child.forward = torch.compile(child.forward, mode=self.compile_mode, dynamic=False)
-        self._compiled.add(id(module))
+        module._corl_compiled = True
 
     def tensor(self, value) -> torch.Tensor:
         """A host array on the device; through pinned memory, non-blocking, on CUDA."""
