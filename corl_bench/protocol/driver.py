@@ -3,7 +3,8 @@
 For each task i: open a TaskData handle on task i's data only (all tasks' data for a
 method that declares ``needs_all_data``), let the method learn in chunks of
 ``eval_every`` steps with an evaluation on every task after each chunk, revoke the
-handle, evaluate on every task, checkpoint. The performance matrix R[i, j] (score on
+handle, evaluate on every task, checkpoint (with ``run.eval_unseen`` false, "every task"
+is tasks 0..i and R's upper triangle stays nan). The performance matrix R[i, j] (score on
 task j after task i) is kept as ``last`` (after the task) and ``best`` (best evaluation
 point during the task's phase).
 """
