@@ -46,13 +46,21 @@ def test_raw_single_env(benchmark, sequence):
     benchmark.extra_info["env_steps_per_second"] = 200 / benchmark.stats.stats.mean
 
 
+@pytest.mark.parametrize("asynchronous", [False, True], ids=["sync", "async"])
 @pytest.mark.parametrize("num_envs", [1, 5, 10])
-def test_evaluate_task(benchmark, sequence, num_envs):
+def test_evaluate_task(benchmark, sequence, num_envs, asynchronous):
+    """``async``: the envs step in worker processes (``run.async_envs``); the policy is the
+    quick BC MLP, the cheapest in the registry, where the simulator's share is largest."""
+    if asynchronous and num_envs == 1:
+        pytest.skip("one env: nothing to overlap")
     config = resolve_config("finetune", sequence, "quick")
     method = create_method(config, sequence, 0)
-    evaluator = Evaluator(sequence, episodes=10, num_envs=num_envs, run_seed=0)
-    evaluator.evaluate_task(method, _task(sequence))  # env construction outside the timing
-    benchmark.pedantic(lambda: evaluator.evaluate_task(method, _task(sequence)), rounds=3, iterations=1)
+    evaluator = Evaluator(sequence, episodes=10, num_envs=num_envs, run_seed=0, asynchronous=asynchronous)
+    try:
+        evaluator.evaluate_task(method, _task(sequence))  # env construction outside the timing
+        benchmark.pedantic(lambda: evaluator.evaluate_task(method, _task(sequence)), rounds=3, iterations=1)
+    finally:
+        evaluator.close()
     benchmark.extra_info["env_steps_per_second"] = 10 * 200 / benchmark.stats.stats.mean
 
 

@@ -262,7 +262,9 @@ def resolve_config(
     config = {section: copy.deepcopy(card.get(section) or {}) for section in CONFIG_SECTIONS}
     config["method"]["name"] = name
     config["run"] = {**copy.deepcopy(preset_spec["run"]), "quality": None, "reference_scores": None,
-                     "precision": "fp32", "compile": "off", **config["run"]}  # the fast path: methods/accel.py
+                     "precision": "fp32", "compile": "off",  # the fast path: methods/accel.py
+                     "async_envs": False,  # evaluation envs in worker processes (gymnasium AsyncVectorEnv)
+                     **config["run"]}
     # where each task's data comes from: null = the dataset corl-bench builds
     config["data"] = {"sources": {task.name: task.source for task in sequence.tasks}}
     overrides = (card.get("overrides") or {}).get(sequence.name, {})

@@ -52,3 +52,31 @@ def test_skipping_unseen_tasks_leaves_every_evaluated_cell_and_the_training_unch
     phase, task = header.index("phase"), header.index("eval_task")
     kept = [row for row in curves_all[1:] if int(row.split(",")[task]) <= int(row.split(",")[phase])]
     assert curves_seen[1:] == kept
+
+
+def test_async_evaluation_envs_give_the_same_results(cw3, cw3_smoke_data, tmp_path, monkeypatch):
+    """run.async_envs steps the evaluation envs in worker processes (gymnasium's
+    AsyncVectorEnv); the episodes are seeded per episode, so the results are byte-identical
+    to the in-process envs'."""
+    import gymnasium as gym
+
+    from corl_bench.protocol import evaluator
+
+    built = []
+
+    def recording(task, num_envs, asynchronous=False):
+        venv = make_vector_env(task, num_envs, asynchronous)
+        built.append(type(venv))
+        return venv
+
+    make_vector_env = evaluator.make_vector_env
+    monkeypatch.setattr(evaluator, "make_vector_env", recording)
+    data = load_datasets(cw3, cw3_smoke_data)
+    files = {}
+    for asynchronous in (False, True):
+        config = resolve_config("finetune", cw3, "smoke", [f"run.async_envs={str(asynchronous).lower()}"])
+        path = tmp_path / str(asynchronous)
+        run_method("finetune", cw3, 0, config, data, cw3_smoke_data, path, progress=False)
+        files[asynchronous] = (path / "matrix.csv").read_bytes(), (path / "curves.csv").read_bytes()
+    assert built == [gym.vector.SyncVectorEnv] * 3 + [gym.vector.AsyncVectorEnv] * 3  # one per task
+    assert files[True] == files[False]

@@ -141,7 +141,8 @@ def run_method(
                                          "task_agnostic": task_agnostic, "datasets": dataset_ids})
     run = config["run"]
     evaluator = Evaluator(sequence, run["eval_episodes"], run["num_envs"], seed, task_agnostic,
-                          progress=progress, reference_scores=run.get("reference_scores"))
+                          asynchronous=bool(run.get("async_envs", False)), progress=progress,
+                          reference_scores=run.get("reference_scores"))
     count = len(sequence.tasks)
     last = np.full((count, count), np.nan)
     best = np.full((count, count), np.nan)
