@@ -64,6 +64,22 @@ def test_evaluate_task(benchmark, sequence, num_envs, asynchronous):
     benchmark.extra_info["env_steps_per_second"] = 10 * 200 / benchmark.stats.stats.mean
 
 
+@pytest.mark.parametrize("asynchronous", [False, True], ids=["sync", "async"])
+def test_evaluate_mujoco_task(benchmark, asynchronous):
+    """The same on d4rl-m's HalfCheetah (1000-step episodes, a cheap simulator step): 5
+    episodes on 5 envs, the quick preset's evaluation of one task."""
+    d4rl = get_sequence("d4rl-m")
+    cheetah = d4rl.tasks[2]
+    method = create_method(resolve_config("finetune", d4rl, "quick"), d4rl, 0)
+    evaluator = Evaluator(d4rl, episodes=5, num_envs=5, run_seed=0, asynchronous=asynchronous)
+    try:
+        evaluator.evaluate_task(method, cheetah)
+        benchmark.pedantic(lambda: evaluator.evaluate_task(method, cheetah), rounds=3, iterations=1)
+    finally:
+        evaluator.close()
+    benchmark.extra_info["env_steps_per_second"] = 5 * 1000 / benchmark.stats.stats.mean
+
+
 def test_build_dataset(benchmark, sequence):
     started = []
 
