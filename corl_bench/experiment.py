@@ -155,6 +155,7 @@ def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False, o
     others go on. Every input is checked before the first file is written."""
     executor = executor or InProcessExecutor()
     check_output(plan.out, resume, force)
+    started = time.perf_counter()
     first = next(iter(plan.configs.values()))["run"]
     sources = next(iter(plan.configs.values()))["data"]["sources"]
     dataset_ids = ensure_sequence_data(plan.sequence, first["quality"], first, progress, sources=sources)
@@ -181,10 +182,16 @@ def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False, o
             todo.append(index)
     context = JobContext(plan.sequence.name, dataset_ids, plan.device, plan.task_agnostic, resume,
                          progress and isinstance(executor, InProcessExecutor))
+    setup = time.perf_counter() - started  # data build / load and backbone pre-training
     ran = executor.run([jobs[i] for i in todo], context, datasets, on_task_end)
     outcomes = [kept[i] if i in kept else ran[todo.index(i)] for i in range(len(jobs))]
     summary["jobs"] = [_job_summary(o) for o in outcomes]
     summary["failed"] = sum(o.status != "finished" for o in outcomes)
+    # this invocation's wall time (a --resume counts only its own), and the jobs' own walls
+    # summed over every finished job, kept ones included: the serial cost of the grid
+    summary["wall_time_s"] = round(time.perf_counter() - started, 1)
+    summary["setup_s"] = round(setup, 1)
+    summary["job_wall_time_s"] = round(sum(j.get("wall_time_s") or 0.0 for j in summary["jobs"]), 1)
     write_json(plan.out / "experiment.json", summary)
     return outcomes
 
@@ -192,6 +199,11 @@ def execute(plan: ExperimentPlan, progress: bool = True, resume: bool = False, o
 def _job_summary(outcome: RunOutcome) -> dict:
     entry = {"method": outcome.path.parent.name, "seed": outcome.seed, "status": outcome.status,
              "path": str(outcome.path)}
+    if outcome.status == "finished":
+        wall = outcome.timings.get("wall_time_s")
+        if wall is None and (outcome.path / "compute.json").exists():  # kept from an earlier invocation
+            wall = json.loads((outcome.path / "compute.json").read_text()).get("wall_time_s")
+        entry["wall_time_s"] = wall
     if outcome.status != "finished":
         entry.update(outcome.timings.get("failure", {"reason": outcome.reason}))
     return entry

@@ -83,6 +83,13 @@ def test_a_killed_worker_fails_its_job_only_and_resume_reruns_it(tmp_path, seque
     assert "kept (already finished)" in again.stdout_text
     for name in FILES:
         assert (_run(out, "finetune", 1) / name).read_bytes() == (_run(sequential, "finetune", 1) / name).read_bytes()
+    # the grid's timing: the kept job's wall comes from its compute.json, and the jobs' sum
+    # is the serial cost of the whole grid, this invocation's wall only its own share
+    summary = json.loads((out / "experiment.json").read_text())
+    walls = [json.loads((_run(out, "finetune", seed) / "compute.json").read_text())["wall_time_s"] for seed in (0, 1)]
+    assert [j["wall_time_s"] for j in summary["jobs"]] == walls
+    assert summary["job_wall_time_s"] == round(sum(walls), 1)
+    assert 0 < summary["setup_s"] < summary["wall_time_s"]
 
 
 def _alive(pid: int) -> bool:
