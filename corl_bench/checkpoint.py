@@ -130,11 +130,23 @@ def checkpoint_path(run_dir: Path) -> Path:
     return Path(run_dir) / "checkpoints" / "last.pt"
 
 
+# config keys that change how a job runs but not one byte of its results (each is tested
+# byte-identical both ways): a resume may change them, and a run from before such a key
+# existed still resumes
+RESULT_NEUTRAL_KEYS = ("run.async_envs",)
+
+
 def config_digest(config: dict, sequence: str, seed: int, dataset_ids: dict, device: str,
                   task_agnostic: bool) -> str:
     """What a job's results depend on; a resume continues only a checkpoint with the same."""
+    import copy
     import json
 
+    config = copy.deepcopy(config)
+    for dotted in RESULT_NEUTRAL_KEYS:  # how a job runs, not what it computes
+        section, key = dotted.split(".")
+        config.get(section, {}).pop(key, None)
+        config.get("provenance", {}).get("set", {}).pop(dotted, None)
     payload = {"config": config, "sequence": sequence, "seed": seed, "datasets": dataset_ids,
                "device": device, "task_agnostic": task_agnostic}
     text = json.dumps(payload, sort_keys=True, default=str)

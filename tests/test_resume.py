@@ -76,3 +76,21 @@ def test_resume_after_a_kill_at_either_end_matches(tmp_path, whole, moment):
     for name in ("matrix.csv", "curves.csv"):
         assert (run / name).read_bytes() == (whole / "cw3" / "finetune" / "seed0" / name).read_bytes()
     assert json.loads((run / "status.json").read_text())["status"] == "finished"
+
+
+def test_result_neutral_keys_leave_the_checkpoint_digest_unchanged(cw3):
+    """A resume may switch run.async_envs (tested byte-identical both ways), and a run
+    checkpointed before that key existed still resumes; any key that changes results
+    (here the learning rate) still refuses the checkpoint."""
+    from corl_bench.checkpoint import config_digest
+    from corl_bench.config import resolve_config
+
+    def digest(*assignments):
+        config = resolve_config("finetune", cw3, "smoke", list(assignments))
+        return config_digest(config, "cw3", 0, {"t": "id"}, "cpu", False)
+
+    before_the_key = resolve_config("finetune", cw3, "smoke")
+    del before_the_key["run"]["async_envs"]
+    assert digest() == digest("run.async_envs=true") \
+        == config_digest(before_the_key, "cw3", 0, {"t": "id"}, "cpu", False)
+    assert digest("learner.lr=5e-4") != digest()
