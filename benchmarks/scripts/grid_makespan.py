@@ -6,7 +6,8 @@ Reads ``experiment.json`` (the plan's job order) and each job's ``compute.json``
 (``wall_time_s``: its tasks' walls, a resumed job's earlier tasks included). Prints the
 walls grouped by learner, their sum (the grid's serial cost) and the makespan of
 ``--jobs N`` workers, computed by replaying ``ProcessExecutor``'s schedule (each job goes,
-in plan order, to the first worker that frees up) on the measured walls. A grid run across
+in plan order, to the first worker that frees up) on the measured walls, and what a
+longest-first order would give. A grid run across
 several invocations (``--resume``) has no single stopwatch reading; this is its wall as one
 uninterrupted ``--jobs N`` command would have taken with the same per-job walls. It leaves
 out the setup (data build, backbone pre-training: ``setup_s`` in ``experiment.json``) and
@@ -58,7 +59,8 @@ def main() -> None:
               f"(median {sorted(walls)[len(walls) // 2]:.0f} s)")
     walls = [wall for *_, wall in rows]
     print(f"\n{len(rows)} jobs measured: {sum(walls) / 3600:.2f} job-hours serial; "
-          f"--jobs {args.jobs} makespan {schedule(walls, args.jobs) / 3600:.2f} h "
+          f"--jobs {args.jobs} makespan {schedule(walls, args.jobs) / 3600:.2f} h in plan order, "
+          f"{schedule(sorted(walls, reverse=True), args.jobs) / 3600:.2f} h longest first "
           f"(perfect balance {sum(walls) / args.jobs / 3600:.2f} h)")
     if missing:
         print(f"not finished ({len(missing)}): {', '.join(missing)}")
