@@ -37,7 +37,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("experiment", type=Path)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--minus", action="append", default=[], metavar="METHOD=SECONDS",
+                        help="take SECONDS off METHOD's wall (time it spent stopped, e.g. by SIGSTOP)")
     args = parser.parse_args()
+    minus = {name: float(seconds) for name, seconds in (item.split("=") for item in args.minus)}
     summary = json.loads((args.experiment / "experiment.json").read_text())
     rows, missing = [], []
     for seed in summary["seeds"]:
@@ -48,7 +51,8 @@ def main() -> None:
                 missing.append(f"{method} seed{seed}")
                 continue
             config = yaml.safe_load((run / "config.yaml").read_text())
-            rows.append((method, seed, config["method"]["learner"], json.loads(compute.read_text())["wall_time_s"]))
+            wall = json.loads(compute.read_text())["wall_time_s"] - minus.get(method, 0.0)
+            rows.append((method, seed, config["method"]["learner"], wall))
     by_learner = defaultdict(list)
     for method, seed, learner, wall in rows:
         by_learner[learner].append(wall)
