@@ -204,7 +204,7 @@ def _job_summary(outcome: RunOutcome) -> dict:
         if wall is None and (outcome.path / "compute.json").exists():  # kept from an earlier invocation
             wall = json.loads((outcome.path / "compute.json").read_text()).get("wall_time_s")
         entry["wall_time_s"] = wall
-    if outcome.status != "finished":
+    else:
         entry.update(outcome.timings.get("failure", {"reason": outcome.reason}))
     return entry
 
