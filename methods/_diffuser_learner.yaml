@@ -13,7 +13,7 @@ learner:
   condition_dropout: 0.25       # VQ-CD Table 3 / Decision Diffuser: classifier-free guidance dropout
   guidance_scale: 1.2           # VQ-CD Table 3: w = 1.2
   returns_condition: true       # VQ-CD: conditioned on the normalized return
-  clip_denoised: auto           # corl-bench: auto = data: x0 clipped to the per-dimension range of the windows each task trained on (DD's rule, see below); false / true (= 1) / a number c = [-c, c]
+  clip_denoised: auto           # corl-bench: auto = data: x0 clipped to the per-dimension range of the windows each task trained on in its phase (DD's rule, see below); false / true (= 1) / a number c = [-c, c]
   discount: 0.99                # VQ-CD paper: discounted returns-to-go, gamma 0.99 (CoD code: 1.0, undiscounted)
   target_return: 0.95           # VQ-CD Table 3 and CoD code (the paper's Algorithm 2 says 0.8)
   ema_decay: 0.995              # CoD: EMA 0.995 ...
@@ -46,8 +46,10 @@ presets:                        # how the diffuser scales on a CPU; steps, data 
 # Why clip_denoised auto (= data): Decision Diffuser clips x0 to [-1, 1], the range of its
 # min-max normalizer, i.e. to the data's range. corl-bench's spaces (Gaussian-normalized states,
 # QSA's z_q / rho) have no fixed range, so the learner records each task's per-dimension
-# min / max over the windows it trains on and clips x0 to the task's own range (the union
-# when acting task-agnostically). Without a clip the first DDIM step from t = K-1, where
+# min / max over the windows it trains on in the task's own phase and clips x0 to the task's
+# own range (the union when acting task-agnostically). The range is frozen when the phase
+# ends: replayed rows of a past task (a memory, or DGR's generated windows, which the
+# generator clips only to its union range over all tasks) do not widen it. Without a clip the first DDIM step from t = K-1, where
 # sqrt(1 - a_t) / sqrt(a_t) = 2029 at K = 100, turns any epsilon error into a huge x0.
 # Measured with `python benchmarks/scripts/diffuser_single_task.py --eta 1 --ema-every 1
 # --ema-decay 0.99 --clip X` on Hopper-v5 medium (width 32): in QSA's space (--align vq) after

@@ -277,3 +277,32 @@ def test_parametrized_convs_mask_the_forward_and_keep_the_ema_working():
     assert torch.equal(out, learner.unet(x, t, r, use_dropout=False))
     learner.after_step()  # an EMA update over the parametrized tensors
     assert learner.predict(x[:, 0]).shape == (2, ACT)
+
+
+def test_a_frozen_tasks_range_is_not_widened_by_its_replayed_rows():
+    # after freeze_ranges (the end of task 0's phase) replayed task-0 rows that lie outside
+    # task 0's range leave its row alone, while task 1's row still tracks; the flag travels
+    # with the state dict
+    learner = _learner(clip_denoised="data")
+    first_batch = _batch()
+    first_batch["task"] = torch.zeros(16, dtype=torch.long)
+    learner.loss(first_batch)
+    learner.freeze_ranges()
+    row0 = (learner.data_low[0].clone(), learner.data_high[0].clone())
+    mixed = _batch()
+    mixed["window"] = mixed["window"] * 5 + 2  # far outside task 0's range
+    mixed["task"] = torch.tensor([0] * 8 + [1] * 8)
+    learner.loss(mixed)
+    assert torch.equal(learner.data_low[0], row0[0]) and torch.equal(learner.data_high[0], row0[1])
+    assert torch.equal(learner.data_high[1], mixed["window"][8:].amax(dim=(0, 1)))
+    assert learner.data_frozen.tolist() == [True, False]
+    learner.freeze_ranges()
+    restored = _learner(clip_denoised="data")
+    restored.load_state_dict(learner.state_dict())
+    assert restored.data_frozen.tolist() == [True, True]
+    only_frozen = _batch()
+    only_frozen["window"] = only_frozen["window"] * 7
+    only_frozen["task"] = torch.ones(16, dtype=torch.long)
+    before = restored.data_high.clone()
+    restored.loss(only_frozen)  # every row frozen: nothing moves (and nothing fails on an empty set)
+    assert torch.equal(restored.data_high, before)

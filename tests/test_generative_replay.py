@@ -225,3 +225,27 @@ def test_generator_clips_x0_to_the_range_it_trained_on():
     assert not ((samples["none"] >= low) & (samples["none"] <= high)).all()
     with pytest.raises(ValueError, match="clip_denoised"):
         DiffusionGenerator(3, 2, {**config, "clip_denoised": "yes"})
+
+
+def test_replayed_windows_do_not_widen_a_past_tasks_clip_range():
+    # the diffuser clips x0 to each task's range "as trained in its phase": DGR's generated
+    # windows of a past task (clipped only to the generator's union range) must not widen it
+    sequence = get_sequence("d4rl-m")
+    method = _method("dgr", sequence)
+    learner = method.strategy.learner
+    _learn(method, sequence, 0)
+    row0 = (learner.data_low[0].clone(), learner.data_high[0].clone())
+    assert torch.isfinite(row0[0]).all() and learner.data_frozen.tolist() == [True, False, False]
+    task, handle = _handle(sequence, 1)
+    method.begin_task(task, handle)
+    pool = method.strategy.pool
+    past = pool["task"] == 0
+    assert past.any()  # task 0's generated rows are in the batches
+    # a generator clips only to its union range over all tasks: give the rows values outside
+    # task 0's own range, as a generator that also learned task 1 would produce
+    pool["window"][past] = pool["window"][past] * 10 + 3
+    method.train_steps(5)
+    method.end_task()
+    handle.revoke()
+    assert torch.equal(learner.data_low[0], row0[0]) and torch.equal(learner.data_high[0], row0[1])
+    assert torch.isfinite(learner.data_low[1]).all() and learner.data_frozen.tolist() == [True, True, False]

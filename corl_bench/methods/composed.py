@@ -129,6 +129,9 @@ class ComposedMethod(Method):
         return {"loss": total / max(steps, 1)}
 
     def end_task(self) -> None:
+        for learner in self.strategy.learners():
+            if hasattr(learner, "freeze_ranges"):
+                learner.freeze_ranges()  # a task's clip range is what it trained on in its phase
         self.strategy.on_task_end(self._task, self._data)
         self._data = None  # the handle is revoked by the driver; drop our reference too
 

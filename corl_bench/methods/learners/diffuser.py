@@ -709,11 +709,14 @@ class DiffuserLearner(nn.Module):
         )
         self.ema_unet = copy.deepcopy(self.unet).requires_grad_(False)
         # clip_denoised "data": x0 is clipped to the per-dimension range of the windows each
-        # task trained on (DD clips to [-1, 1], which is its min-max-normalized data's range)
+        # task trained on in its own phase (DD clips to [-1, 1], which is its min-max-normalized
+        # data's range); ``freeze_ranges`` at a phase's end fixes the rows trained so far, so
+        # replayed rows of a past task (memory, generated windows) never widen its range
         self.clip_to_data = cfg["clip_denoised"] == "data"
         if self.clip_to_data:
             self.register_buffer("data_low", torch.full((self.num_tasks, self.obs_dim), math.inf))
             self.register_buffer("data_high", torch.full((self.num_tasks, self.obs_dim), -math.inf))
+            self.register_buffer("data_frozen", torch.zeros(self.num_tasks, dtype=torch.bool))
         self.num_updates = 0
         self.last_losses: dict[str, float] = {}
 
@@ -738,12 +741,25 @@ class DiffuserLearner(nn.Module):
 
     @torch.no_grad()
     def _track_range(self, window: torch.Tensor, task: torch.Tensor | None) -> None:
-        """Widen each batch task's row of the data range by the batch's windows."""
+        """Widen each batch task's row of the data range by the batch's windows; rows of
+        tasks whose phase has ended (``freeze_ranges``) are left as they were."""
         if task is None:
             task = torch.zeros(window.shape[0], dtype=torch.long, device=window.device)
-        index = task.long()[:, None].expand(-1, self.obs_dim)
+        task = task.long()
+        open_rows = ~self.data_frozen[task]
+        if not bool(open_rows.all()):
+            window, task = window[open_rows], task[open_rows]
+            if task.numel() == 0:
+                return
+        index = task[:, None].expand(-1, self.obs_dim)
         self.data_low.scatter_reduce_(0, index, window.amin(dim=1).to(self.data_low.dtype), "amin")
         self.data_high.scatter_reduce_(0, index, window.amax(dim=1).to(self.data_high.dtype), "amax")
+
+    @torch.no_grad()
+    def freeze_ranges(self) -> None:
+        """At the end of a task's phase: every task row trained so far keeps its range."""
+        if self.clip_to_data:
+            self.data_frozen |= torch.isfinite(self.data_low).all(dim=1)
 
     def sampling_bounds(self, task: torch.Tensor | None, batch: int) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Per-sample (low, high) of shape (B, 1, obs_dim) for clip_denoised "data": the task's
