@@ -151,3 +151,31 @@ def test_compiled_quick(benchmark, part, compile_mode):
     benchmark.extra_info["first_call_s"] = time.perf_counter() - started
     benchmark.pedantic(call, rounds=5, iterations=2)
     benchmark.extra_info["compile"] = compile_mode
+
+
+@pytest.mark.parametrize("conv", ["onednn", "im2col"])
+@pytest.mark.parametrize("part", ["update", "act"])
+def test_conv_implementation(benchmark, monkeypatch, part, conv):
+    """The U-Net's CPU convolution: the harness's im2col + one matrix product
+    (``diffuser.Conv1d``) against PyTorch's own ``nn.Conv1d.forward`` (oneDNN), same weights,
+    on the quick-size learner: one update (batch 32) or one action generation for 5 envs. The
+    ratio of the two means is what the im2col path saves."""
+    from torch import nn
+
+    from corl_bench.methods.learners import diffuser
+
+    if conv == "onednn":
+        monkeypatch.setattr(diffuser.Conv1d, "forward", nn.Conv1d.forward)
+    learner = _learner("quick")
+    if part == "update":
+        call = _update_step(learner, _batch(CONFIGS["quick"]["horizon"]))
+    else:
+        learner.eval()
+        observations = torch.rand(5, OBS) * 2 - 1
+        generator = torch.Generator().manual_seed(0)
+
+        def call():
+            learner.predict(observations, generator=generator)
+    call()
+    benchmark.pedantic(call, rounds=5, iterations=1)
+    benchmark.extra_info["conv"] = conv
