@@ -13,7 +13,7 @@ alignment:
 strategy:
   capacity: null                # the per-task memories are all kept (their size is samples_per_task each)
   samples_per_task: 1000        # corl-bench: episodic memory rows per task (CW keeps a per-task buffer)
-  reference_batch_size: 128     # corl-bench: rows in the reference gradient's batch (CW: episodic batch)
+  reference_batch_size: null    # null = the learner's batch size: A-GEM's replicate_results.sh (batch 10, episodic batch 10) and CW (128 and SAC's 128) both use a 1:1 ratio
   reset_optimizer: true         # CW: reset_optimizer_on_task_change=True
 overrides: {}
 variants:

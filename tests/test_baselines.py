@@ -71,6 +71,22 @@ def test_agem_projection_never_conflicts_with_the_reference():
             assert all(torch.equal(g, p) for g, p in zip(grads, projected))
 
 
+@pytest.mark.parametrize("assignment, expected", [(None, 8), ("strategy.reference_batch_size=5", 5)])
+def test_agem_reference_batch_is_the_learners_unless_set(cw3, assignment, expected):
+    # A-GEM's and CW's own scripts draw the reference batch at the learning batch's size (1:1)
+    torch.set_num_threads(1)
+    method = create_method(resolve_config("agem-bc", cw3, "smoke", [*TINY, *([assignment] if assignment else [])]),
+                           cw3, seed=0)
+    assert method.config["strategy"]["reference_batch_size"] == (None if assignment is None else 5)
+    _learn(method, cw3, 0)
+    drawn = []
+    original = method.strategy.memory_batch
+    method.strategy.memory_batch = lambda size: drawn.append(size) or original(size)
+    method.begin_task(cw3.tasks[1], TaskData([cw3.tasks[1]], [_synthetic(cw3.tasks[1])], 1))
+    method.train_steps(2)
+    assert drawn == [expected, expected]
+
+
 def test_replay_memory_stays_within_capacity_and_mixes_in_the_ratio(cw3):
     torch.set_num_threads(1)
     config = resolve_config("replay-bc", cw3, "smoke", [*TINY, "strategy.capacity=30",

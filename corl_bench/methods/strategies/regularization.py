@@ -147,7 +147,7 @@ class AGEM(_EpisodicMemory):
         parameters = [p for _, p in _trainable(learner)]
         grads = [p.grad.detach().clone() if p.grad is not None else torch.zeros_like(p) for p in parameters]
         learner.zero_grad(set_to_none=True)
-        learner.loss(self.memory_batch(int(self.config.get("reference_batch_size", 256)))).backward()
+        learner.loss(self.memory_batch(self.reference_batch_size())).backward()
         reference = [p.grad.detach().clone() if p.grad is not None else torch.zeros_like(p) for p in parameters]
         projected = project_gradient(grads, reference)
         for p, g in zip(parameters, projected):
@@ -155,6 +155,12 @@ class AGEM(_EpisodicMemory):
 
     def after_step(self, learner) -> None:
         """Nothing to undo: the projection happened before the step."""
+
+    def reference_batch_size(self) -> int:
+        """Rows of the reference gradient's memory batch; None: the learner's own batch size
+        (A-GEM's replicate_results.sh: 10 and 10; Continual World: 128 and SAC's 128)."""
+        size = self.config.get("reference_batch_size")
+        return int(self.method.learner_config.get("batch_size", 256) if size is None else size)
 
 
 def project_gradient(grads: list[torch.Tensor], reference: list[torch.Tensor]) -> list[torch.Tensor]:
