@@ -746,14 +746,12 @@ class DiffuserLearner(nn.Module):
         if task is None:
             task = torch.zeros(window.shape[0], dtype=torch.long, device=window.device)
         task = task.long()
-        open_rows = ~self.data_frozen[task]
-        if not bool(open_rows.all()):
-            window, task = window[open_rows], task[open_rows]
-            if task.numel() == 0:
-                return
+        frozen = self.data_frozen[task][:, None]  # a frozen row's windows count as +-inf: no change, no host sync
+        low = window.amin(dim=1).to(self.data_low.dtype).masked_fill(frozen, math.inf)
+        high = window.amax(dim=1).to(self.data_high.dtype).masked_fill(frozen, -math.inf)
         index = task[:, None].expand(-1, self.obs_dim)
-        self.data_low.scatter_reduce_(0, index, window.amin(dim=1).to(self.data_low.dtype), "amin")
-        self.data_high.scatter_reduce_(0, index, window.amax(dim=1).to(self.data_high.dtype), "amax")
+        self.data_low.scatter_reduce_(0, index, low, "amin")
+        self.data_high.scatter_reduce_(0, index, high, "amax")
 
     @torch.no_grad()
     def freeze_ranges(self) -> None:
