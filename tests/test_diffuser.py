@@ -280,14 +280,14 @@ def test_parametrized_convs_mask_the_forward_and_keep_the_ema_working():
 
 
 def test_a_frozen_tasks_range_is_not_widened_by_its_replayed_rows():
-    # after freeze_ranges (the end of task 0's phase) replayed task-0 rows that lie outside
+    # after end_phase (the end of task 0's phase) replayed task-0 rows that lie outside
     # task 0's range leave its row alone, while task 1's row still tracks; the flag travels
     # with the state dict
     learner = _learner(clip_denoised="data")
     first_batch = _batch()
     first_batch["task"] = torch.zeros(16, dtype=torch.long)
     learner.loss(first_batch)
-    learner.freeze_ranges()
+    learner.end_phase()
     row0 = (learner.data_low[0].clone(), learner.data_high[0].clone())
     mixed = _batch()
     mixed["window"] = mixed["window"] * 5 + 2  # far outside task 0's range
@@ -296,7 +296,7 @@ def test_a_frozen_tasks_range_is_not_widened_by_its_replayed_rows():
     assert torch.equal(learner.data_low[0], row0[0]) and torch.equal(learner.data_high[0], row0[1])
     assert torch.equal(learner.data_high[1], mixed["window"][8:].amax(dim=(0, 1)))
     assert learner.data_frozen.tolist() == [True, False]
-    learner.freeze_ranges()
+    learner.end_phase()
     restored = _learner(clip_denoised="data")
     restored.load_state_dict(learner.state_dict())
     assert restored.data_frozen.tolist() == [True, True]

@@ -130,8 +130,8 @@ class ComposedMethod(Method):
 
     def end_task(self) -> None:
         for learner in self.strategy.learners():
-            if hasattr(learner, "freeze_ranges"):
-                learner.freeze_ranges()  # a task's clip range is what it trained on in its phase
+            if hasattr(learner, "end_phase"):
+                learner.end_phase()  # the diffuser freezes the clip ranges trained so far
         self.strategy.on_task_end(self._task, self._data)
         self._data = None  # the handle is revoked by the driver; drop our reference too
 

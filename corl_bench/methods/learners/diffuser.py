@@ -710,7 +710,7 @@ class DiffuserLearner(nn.Module):
         self.ema_unet = copy.deepcopy(self.unet).requires_grad_(False)
         # clip_denoised "data": x0 is clipped to the per-dimension range of the windows each
         # task trained on in its own phase (DD clips to [-1, 1], which is its min-max-normalized
-        # data's range); ``freeze_ranges`` at a phase's end fixes the rows trained so far, so
+        # data's range); ``end_phase`` fixes the rows trained so far, so
         # replayed rows of a past task (memory, generated windows) never widen its range
         self.clip_to_data = cfg["clip_denoised"] == "data"
         if self.clip_to_data:
@@ -742,7 +742,7 @@ class DiffuserLearner(nn.Module):
     @torch.no_grad()
     def _track_range(self, window: torch.Tensor, task: torch.Tensor | None) -> None:
         """Widen each batch task's row of the data range by the batch's windows; rows of
-        tasks whose phase has ended (``freeze_ranges``) are left as they were."""
+        tasks whose phase has ended (``end_phase``) are left as they were."""
         if task is None:
             task = torch.zeros(window.shape[0], dtype=torch.long, device=window.device)
         task = task.long()
@@ -754,8 +754,9 @@ class DiffuserLearner(nn.Module):
         self.data_high.scatter_reduce_(0, index, high, "amax")
 
     @torch.no_grad()
-    def freeze_ranges(self) -> None:
-        """At the end of a task's phase: every task row trained so far keeps its range."""
+    def end_phase(self) -> None:
+        """The learner hook called when a task's phase ends (as ``after_step`` after an
+        update): every task row of the clip range trained so far is frozen."""
         if self.clip_to_data:
             self.data_frozen |= torch.isfinite(self.data_low).all(dim=1)
 
