@@ -55,6 +55,11 @@ class ComposedMethod(Method):
             )
         return learner.to(self.device)
 
+    @property
+    def batch_size(self) -> int:
+        """Rows per learner update (the card's ``learner.batch_size``)."""
+        return int(self.learner_config.get("batch_size", 256))
+
     def reset_optimizer(self, learner: torch.nn.Module) -> None:
         self.optimizer = adam(learner.parameters(), lr=float(self.learner_config.get("lr", 1e-3)))
 
@@ -106,11 +111,10 @@ class ComposedMethod(Method):
         learner = self.strategy.learner_for(self._task.index)
         learner.train()
         self.fast.compile(learner)
-        batch_size = int(self.learner_config.get("batch_size", 256))
         grad_clip = self.learner_config.get("grad_clip")
         total = 0.0
         for step in range(steps):
-            batch = self.strategy.batch(self._data, self.rng, batch_size)
+            batch = self.strategy.batch(self._data, self.rng, self.batch_size)
             with self.fast.autocast():
                 loss = learner.loss(batch)
             loss = loss.float() + self.strategy.penalty(learner)

@@ -160,7 +160,7 @@ class AGEM(_EpisodicMemory):
         """Rows of the reference gradient's memory batch; None: the learner's own batch size
         (A-GEM's replicate_results.sh: 10 and 10; Continual World: 128 and SAC's 128)."""
         size = self.config.get("reference_batch_size")
-        return int(self.method.learner_config.get("batch_size", 256) if size is None else size)
+        return self.method.batch_size if size is None else int(size)
 
 
 def project_gradient(grads: list[torch.Tensor], reference: list[torch.Tensor]) -> list[torch.Tensor]:
