@@ -123,6 +123,17 @@ def test_adam_step(benchmark, size, implementation):
     benchmark(optimizer.step)
 
 
+def _quick_call(learner: DiffuserLearner, part: str):
+    """The timed call of the quick A/B pairs: one update (batch 32) or one action
+    generation for 5 envs (10 DDIM steps)."""
+    if part == "update":
+        return _update_step(learner, _batch(CONFIGS["quick"]["horizon"]))
+    learner.eval()
+    observations = torch.rand(5, OBS) * 2 - 1
+    generator = torch.Generator().manual_seed(0)
+    return lambda: learner.predict(observations, generator=generator)
+
+
 @pytest.mark.parametrize("compile_mode", ["off", "default"])
 @pytest.mark.parametrize("part", ["update", "act"])
 def test_compiled_quick(benchmark, part, compile_mode):
@@ -137,15 +148,7 @@ def test_compiled_quick(benchmark, part, compile_mode):
 
     learner = _learner("quick")
     FastPath("cpu", "fp32", compile_mode).compile(learner)
-    if part == "update":
-        call = _update_step(learner, _batch(CONFIGS["quick"]["horizon"]))
-    else:
-        learner.eval()
-        observations = torch.rand(5, OBS) * 2 - 1
-        generator = torch.Generator().manual_seed(0)
-
-        def call():
-            learner.predict(observations, generator=generator)
+    call = _quick_call(learner, part)
     started = time.perf_counter()
     call()
     benchmark.extra_info["first_call_s"] = time.perf_counter() - started
@@ -167,15 +170,7 @@ def test_conv_implementation(benchmark, monkeypatch, part, conv):
     if conv == "onednn":
         monkeypatch.setattr(diffuser.Conv1d, "forward", nn.Conv1d.forward)
     learner = _learner("quick")
-    if part == "update":
-        call = _update_step(learner, _batch(CONFIGS["quick"]["horizon"]))
-    else:
-        learner.eval()
-        observations = torch.rand(5, OBS) * 2 - 1
-        generator = torch.Generator().manual_seed(0)
-
-        def call():
-            learner.predict(observations, generator=generator)
+    call = _quick_call(learner, part)
     call()
     benchmark.pedantic(call, rounds=5, iterations=1)
     benchmark.extra_info["conv"] = conv
