@@ -73,7 +73,7 @@ def test_agem_projection_never_conflicts_with_the_reference():
 
 @pytest.mark.parametrize("assignment, expected", [(None, 8), ("strategy.reference_batch_size=5", 5)])
 def test_agem_reference_batch_is_the_learners_unless_set(cw3, assignment, expected):
-    # A-GEM's and CW's own scripts draw the reference batch at the learning batch's size (1:1)
+    # the card follows Continual World: the reference batch at the learning batch's size (1:1)
     torch.set_num_threads(1)
     method = create_method(resolve_config("agem-bc", cw3, "smoke", [*TINY, *([assignment] if assignment else [])]),
                            cw3, seed=0)
