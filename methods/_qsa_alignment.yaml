@@ -15,7 +15,7 @@ alignment:
   steps: null                   # corl-bench: null = steps_ratio x run.steps_per_task
   steps_ratio: 0.5              # corl-bench: half the task's steps (VQ-CD's loss analysis, Appendix B.1, trains QSA 5e5 steps per task, the SWA diffuser's 500k); QSA's VQ loss needs thousands of steps to settle
   aligned_states: quantized     # VQ-CD: the planner diffuses the quantized states z_q; `encoded` = the encoder's z_e (an ablation)
-  standardize_states: false     # corl-bench: true = state latents standardized per task; false = divided by rho (per-dim std ~0.14 on Hopper; see vqcd's deviations)
+  standardize_states: true      # corl-bench: the planner's state latents standardized per task with the task's own statistics (CoD's GaussianNormalizer, applied to the space the planner diffuses); false = divided by rho (per-dim std 0.14-0.33: HalfCheetah scores 0.011 against 0.232 standardized, results/learning-budget-d4rl-m.md; see vqcd's deviations)
   codebook_init: data           # corl-bench: entries from the first batch's encodings (more codes used than U(-1/512, 1/512))
 presets:
   smoke: {alignment.num_codes: 16, alignment.hidden: 32}

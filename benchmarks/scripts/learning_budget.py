@@ -104,9 +104,14 @@ REVISIONS: dict[str, dict[int, str]] = {
     },
     "diffuser-qsa": {
         1: "quick preset with epsilon prediction",
-        2: "quick preset with x0 prediction",
+        2: "quick preset with x0 prediction; QSA's state latents divided by rho",
+        3: "quick preset with x0 prediction; QSA's state latents standardized per task",
     },
-    "vqcd-task0": {1: "quick preset with epsilon prediction", 2: "quick preset with x0 prediction"},
+    "vqcd-task0": {
+        1: "quick preset with epsilon prediction",
+        2: "quick preset with x0 prediction; QSA's state latents divided by rho",
+        3: "quick preset with x0 prediction; QSA's state latents standardized per task",
+    },
     "dt": {1: "l2m's DT as of its L2M fixes"},
 }
 
@@ -132,7 +137,7 @@ _FIRST = [
     ("vqcd-task0", ()),
 ]
 _SCALE = [
-    ("diffuser-qsa", ("alignment.standardize_states=true",)),
+    ("diffuser-qsa", ("alignment.standardize_states=false",)),
     ("diffuser-pad", ("learner.prediction=epsilon",)),
 ]
 _TASKS = ("hopper", "walker2d", "halfcheetah")

@@ -154,12 +154,12 @@ class QSAAlignment(Alignment):
     (``methods/vq.py``'s ``QSA`` model) map every task's states and actions to shared latent
     spaces; trained inside the task's phase on its data only.
 
-    The learner sees the latents divided by the codebook norm bound rho (values in [-1, 1]).
-    With ``standardize_states`` the state latents are instead standardized per task and
-    latent dimension with statistics of the task's own encoded states, fitted right after its
-    QSA in its phase: the planner then diffuses unit-variance states, as it does without
-    alignment. Action latents stay divided by rho (they are regression targets in [-1, 1],
-    which the learners clip to)."""
+    With ``standardize_states`` (the cards' default) the state latents are standardized per
+    task and latent dimension with statistics of the task's own encoded states, fitted right
+    after its QSA in its phase: the planner then diffuses unit-variance states, as it does
+    without alignment. Without it they are divided by the codebook norm bound rho (values in
+    [-1, 1]). Action latents are always divided by rho (they are regression targets in
+    [-1, 1], which the learners clip to)."""
 
     def __init__(self, sequence: SequenceSpec, config: dict):
         super().__init__(sequence, {"normalize": True, **config})
@@ -169,7 +169,7 @@ class QSAAlignment(Alignment):
             {k: v for k, v in config.items() if k in DEFAULT_CONFIG and k != "steps"}
         )
         self.rho = float(config.get("rho", 3.0))
-        self.standardize = bool(config.get("standardize_states", False))
+        self.standardize = bool(config.get("standardize_states", True))
         self.state_code = str(config.get("aligned_states", "quantized"))
         if self.state_code not in ("quantized", "encoded"):
             raise UsageError(
