@@ -49,10 +49,12 @@ def test_act(benchmark, size, num_envs):
 
 def masked_update(learner, variant: str):
     """The update's after-step for ``variant``: ``unmasked`` (None), ``masked`` (SWA as vqcd
-    runs it, ``SelectiveWeightsActivation.after_step``: the harness's Adam has no weight decay,
-    so the online network is not restored, ``masks.restore_needed``, and the EMA is restored
-    only after its lerp steps; this learner is in the EMA's copy phase, ``ema_start`` 2000) or
-    ``masked_before`` (SWA's earlier mechanics: both networks restored after every update,
+    runs it, ``SelectiveWeightsActivation``: the harness's Adam has no weight decay, so the
+    online network is not restored, ``masks.restore_needed``, and the EMA's lerp steps move
+    only the task's positions, ``restrict_ema``, so the EMA is never restored; in the EMA's
+    copy phase, ``ema_start`` 2000 here, neither runs), ``masked_restore`` (the same with a
+    plain EMA lerp restored outside the mask after it, the mechanics before ``restrict_ema``)
+    or ``masked_before`` (SWA's earliest mechanics: both networks restored after every update,
     the EMA's parameter pairs walked at every update)."""
     from corl_bench.methods.strategies.masks import TaskMasks, restore_needed
 
@@ -62,13 +64,15 @@ def masked_update(learner, variant: str):
     masks.assign(0)
     masks.activate(0)
     frozen = masks.snapshot()
-    if variant == "masked":
+    if variant in ("masked", "masked_restore"):
+        if variant == "masked":
+            learner.restrict_ema(masks.ema_weights(0))
         online = restore_needed(adam(learner.parameters(), lr=2e-4))
         return lambda: masks.restore_outside(0, frozen, learner.last_ema_update, online=online)
     return lambda: masks.restore_outside(0, frozen)
 
 
-@pytest.mark.parametrize("variant", ["unmasked", "masked", "masked_before"])
+@pytest.mark.parametrize("variant", ["unmasked", "masked", "masked_restore", "masked_before"])
 def test_masked_update_overhead(benchmark, monkeypatch, variant):
     """SWA's cost: the same quick-size update with and without the task masks (parametrized
     conv kernels plus the restore-outside-the-mask step after the optimizer), and with SWA's

@@ -193,3 +193,33 @@ def test_masks_live_on_their_weights_device():
     )
     net(torch.empty(4, 3, 8, device="meta"))
     masks.restore_outside(0, masks.snapshot())
+
+
+def test_a_masked_ema_step_moves_only_the_tasks_positions_and_needs_no_restore():
+    """ema_step with the masks' weights: inside the task's mask a plain lerp's values, outside
+    it the EMA's own (lagging) values exactly, in one pass; restore_outside then leaves the EMA
+    alone ("masked_lerp")."""
+    net = _toy()
+    ema = copy.deepcopy(net)
+    masks = TaskMasks([net, ema], num_tasks=2, seed=0)
+    masks.assign(0)
+    masks.activate(0)
+    with torch.no_grad():  # an EMA that differs from the online net everywhere
+        for e in masks.originals(1):
+            e.add_(1.0)
+    before = [e.detach().clone() for e in masks.originals(1)]
+    plain = copy.deepcopy(ema)
+    weights = {e: k * 0.1 for e, k in masks.ema_weights(0).items()}
+    assert len(weights) == len(before)  # every EMA kernel, none of the online net's
+    done = ema_step(net, ema, 5, start=0, every=1, decay=0.9, weights=weights)
+    assert done == "masked_lerp"
+    ema_step(net, plain, 5, start=0, every=1, decay=0.9)
+    frozen = masks.snapshot()
+    masks.restore_outside(0, frozen, done, online=False)
+    plain_originals = TaskMasks([plain], num_tasks=2, seed=0).originals(0)
+    for old, new, lerped, owner in zip(before, masks.originals(1), plain_originals, masks.owner):
+        inside = owner == 0
+        assert torch.equal(new[~inside], old[~inside])
+        assert torch.allclose(new[inside], lerped[inside]) and not torch.equal(new, old)
+    # the unmasked parameters (biases) took the plain lerp
+    assert torch.allclose(ema[0].bias, plain[0].bias)

@@ -107,7 +107,7 @@ def masks(rounds: int, ema_every_update: bool = False) -> None:
         return context
 
     calls = {}
-    for variant in ("unmasked", "masked", "masked_before"):
+    for variant in ("unmasked", "masked", "masked_restore", "masked_before"):
         schedule = {"ema_start": 0, "ema_every": 1} if ema_every_update else {}
         learner = diffuser_learner("quick", **schedule)
         batch = diffuser_batch(DIFFUSER_SIZES["quick"]["horizon"])

@@ -118,6 +118,7 @@ class DiffuserLearner(Learner):
         self._padded = False  # whether any mask leaves a dim out (known on the host: no sync)
         self.num_updates = 0
         self.last_ema_update: str | None = "copy"  # set by after_step
+        self._ema_weights: dict[torch.Tensor, torch.Tensor] | None = None  # restrict_ema
         self._last_losses: dict[str, torch.Tensor] = {}
 
     def set_observation_masks(self, masks: torch.Tensor) -> None:
@@ -244,6 +245,19 @@ class DiffuserLearner(Learner):
     def reset_ema(self) -> None:
         copy_to_ema(self.unet, self.ema_unet)
 
+    @torch.no_grad()
+    def restrict_ema(self, keep: dict[torch.Tensor, torch.Tensor] | None) -> None:
+        """EMA steps move the given EMA parameters only where ``keep`` (their shape, 0/1) is 1,
+        the rest of each exactly unchanged (``ema_step``'s ``weights``); None lifts it. SWA's
+        masks restrict the EMA's kernels to the training task's positions."""
+        if not keep:
+            self._ema_weights = None
+            return
+        rate = 1.0 - float(self.config["ema_decay"])
+        self._ema_weights = {
+            e: k.to(dtype=e.dtype, device=e.device) * rate for e, k in keep.items()
+        }
+
     def get_extra_state(self) -> dict:
         """The EMA schedule's counter travels with the state dict (a resumed run continues it)."""
         return {"num_updates": self.num_updates}
@@ -265,6 +279,7 @@ class DiffuserLearner(Learner):
             int(self.config["ema_start"]),
             int(self.config["ema_every"]),
             float(self.config["ema_decay"]),
+            weights=self._ema_weights,
         )
 
     # acting ----------------------------------------------------------------------------

@@ -11,11 +11,13 @@ with Adam without weight decay (``restore_needed``: the masked forward gives eve
 outside M_i a zero gradient, and a fresh Adam leaves a position whose gradient was always
 zero exactly as it was, its moments 0 and its step 0 / eps), and in the EMA on updates that
 left it unchanged or copied the online network (before ``ema_start`` the EMA is the online
-network); an EMA step (lerp) pulls the EMA's lagging values outside M_i toward the online
-ones and is always restored. The property stays tested on the real method
-(tests/test_vqcd.py) and on the restore with an optimizer that does move them. The live kernel
-tensor is then the assembled tensor W = sum_i M_i * W_i at every moment ("weights assembling",
-done progressively: no per-task checkpoint of the kernels is kept).
+network). The EMA's steps themselves move only M_i's kernel positions (the learner's
+``restrict_ema``: a lerp with weight 1 - decay on M_i and 0 elsewhere, one pass), so they
+need no restore either; with a learner without that hook a plain lerp would pull the EMA's
+values outside M_i toward the online ones, and it is restored. The property stays tested on
+the real method (tests/test_vqcd.py) and on the restore with an optimizer that does move
+them. The live kernel tensor is then the assembled tensor W = sum_i M_i * W_i at every moment
+("weights assembling", done progressively: no per-task checkpoint of the kernels is kept).
 
 What the paper's masks do not cover (conv biases, GroupNorm affines, the time and return
 MLPs, and optionally the inverse dynamics) is kept per task: a copy is saved at the end of
@@ -129,6 +131,15 @@ class TaskMasks:
                 )
         self.active = task
 
+    def ema_weights(self, task: int) -> dict[torch.Tensor, torch.Tensor]:
+        """The EMA copies' kernels -> task's positions (0/1), for an EMA step that moves only
+        them (``ema_step``'s ``weights``, through ``restrict_ema``)."""
+        return {
+            original: (owner == task).to(device=original.device, dtype=original.dtype)
+            for n in range(1, len(self.networks))
+            for original, owner in zip(self.originals(n), self.owner)
+        }
+
     def snapshot(self) -> list[list[torch.Tensor]]:
         return [[o.detach().clone() for o in self.originals(n)] for n in range(len(self.networks))]
 
@@ -145,7 +156,8 @@ class TaskMasks:
         copies as the update left them (``ema_update``, what ``ema_step`` did): ``"lerp"`` (or
         unknown) restores them the same way, ``"copy"`` (EMA = online) copies the restored
         kernels again (nothing when the online network was not restored: its copy is already
-        right), None (the EMA did not change) leaves them.
+        right), None (the EMA did not change) and ``"masked_lerp"`` (a lerp that moved only
+        the task's positions, ``ema_weights``) leave them.
 
         Runs after every update, so a restore is two fused in-place ops per network,
         ``w <- w * keep + before * (1 - keep)``, with ``keep`` and the frozen part computed once
@@ -169,7 +181,9 @@ class TaskMasks:
             cached = self._prepared = (task, snapshot, prepared)
         for network_index, (factors, fixed) in enumerate(cached[2]):
             originals = self.originals(network_index)
-            if (network_index == 0 and not online) or (network_index and ema_update is None):
+            if (network_index == 0 and not online) or (
+                network_index and ema_update in (None, "masked_lerp")
+            ):
                 continue
             if network_index and ema_update == "copy":
                 if online:
@@ -283,6 +297,8 @@ class SelectiveWeightsActivation(Strategy):
             self.learner.inverse_dynamics.requires_grad_(False)
         self._training = task.index
         self._snapshot = self.masks.snapshot()
+        if hasattr(self.learner, "restrict_ema"):  # EMA steps move only the task's positions
+            self.learner.restrict_ema(self.masks.ema_weights(task.index))
         self.method.reset_optimizer(self.learner)
         self._restore_online = restore_needed(self.method.optimizer)
 
@@ -298,6 +314,8 @@ class SelectiveWeightsActivation(Strategy):
         if self._current == task.index:
             self._per_task[task.index] = self._unmasked_state()
         self._snapshot = None
+        if hasattr(self.learner, "restrict_ema"):
+            self.learner.restrict_ema(None)
 
     def state_dict(self) -> dict:
         return {
@@ -312,6 +330,8 @@ class SelectiveWeightsActivation(Strategy):
         self.masks.load_state_dict(state["masks"])
         self._per_task, self._initial = state["per_task"], state["initial"]
         self._current = None
+        if self._training is not None and hasattr(self.learner, "restrict_ema"):
+            self.learner.restrict_ema(self.masks.ema_weights(self._training))
 
     def parameters_kept(self) -> int:
         """Per-task copies of the unmasked parameters (counted in the footprint)."""
