@@ -19,4 +19,5 @@ alignment:
   codebook_init: data           # corl-bench: entries from the first batch's encodings (more codes used than U(-1/512, 1/512))
 presets:
   smoke: {alignment.num_codes: 16, alignment.hidden: 32}
+  quick: {alignment.steps: 5000}   # corl-bench: half of quick's 2000 steps per task (1000) leaves QSA unsettled: HalfCheetah state recon 0.031 / VQ loss 0.069 / 49% of the codes used at 1000 steps, 0.0035 / 0.0044 / 98% at 5000, 0.0027 / 0.0055 / 98% at 10000 (Walker2d alike); about 100 s per task on one core
   paper: {alignment.steps_ratio: 1.0}   # VQ-CD Appendix B.1: QSA trains as many steps as the planner (5e5 per task)

@@ -105,12 +105,16 @@ REVISIONS: dict[str, dict[int, str]] = {
     "diffuser-qsa": {
         1: "quick preset with epsilon prediction",
         2: "quick preset with x0 prediction; QSA's state latents divided by rho",
-        3: "quick preset with x0 prediction; QSA's state latents standardized per task",
+        3: "quick preset with x0 prediction; QSA's state latents standardized per task; QSA "
+        "fitted 10,000 steps (the study's budget x steps_ratio)",
+        4: "as revision 3, QSA fitted 5,000 steps (quick's alignment.steps)",
     },
     "vqcd-task0": {
         1: "quick preset with epsilon prediction",
         2: "quick preset with x0 prediction; QSA's state latents divided by rho",
-        3: "quick preset with x0 prediction; QSA's state latents standardized per task",
+        3: "quick preset with x0 prediction; QSA's state latents standardized per task; QSA "
+        "fitted 10,000 steps (the study's budget x steps_ratio)",
+        4: "as revision 3, QSA fitted 5,000 steps (quick's alignment.steps)",
     },
     "dt": {1: "l2m's DT as of its L2M fixes"},
 }
