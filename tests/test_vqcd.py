@@ -53,7 +53,7 @@ def _learn(method, sequence, index, data):
 
 def _kernels(method):
     masks = method.strategy.masks
-    return [o.detach().clone() for n in range(len(masks.networks)) for o in masks.originals(n)]
+    return [o.detach().clone() for n in range(len(masks.networks)) for o in masks.assembled(n)]
 
 
 def _obs(task, seed=5):
@@ -71,7 +71,8 @@ def _run_d4rl(inverse_dynamics):
         record.append(
             {
                 "kernels": _kernels(method),
-                "actions": [method.act(_obs(sequence.tasks[j]), j) for j in range(index + 1)],
+                # as the evaluator does: every task acts, trained or not
+                "actions": [method.act(_obs(t), t.index) for t in sequence.tasks],
                 "qsa": [
                     {k: v.clone() for k, v in method.alignment.qsa.tasks[j].state_dict().items()}
                     for j in range(index + 1)
@@ -104,6 +105,18 @@ def test_earlier_tasks_kernel_weights_are_bit_identical_after_later_tasks(d4rl_r
         for before, after, owner in zip(record[k]["kernels"], record[2]["kernels"], owners):
             earlier = (owner >= 0) & (owner <= k)
             assert torch.equal(before[earlier], after[earlier])
+
+
+def test_every_task_trains_its_own_kernel_positions(d4rl_run):
+    """Each task moves its positions in every layer of both networks, the last task too
+    (the evaluation acts for it before it trains, with no positions yet: its positions must
+    still become live when it is assigned)."""
+    _, method, record = d4rl_run
+    owners = method.strategy.masks.owner * len(method.strategy.masks.networks)
+    for k in (1, 2):
+        for before, after, owner in zip(record[k - 1]["kernels"], record[k]["kernels"], owners):
+            mine = owner == k
+            assert not torch.equal(before[mine], after[mine])
 
 
 def test_the_assembled_model_acts_as_the_model_right_after_each_task(d4rl_run):
@@ -154,16 +167,18 @@ def test_a_task_reads_only_its_own_kernel_positions(d4rl_run):
     saved = _kernels(method)
     with torch.no_grad():
         for n in range(len(masks.networks)):
-            for original, owner in zip(masks.originals(n), masks.owner):
+            for original, owner in zip(masks.assembled(n), masks.owner):
                 original[owner != 0] += 5.0
-    masks.active = None  # force re-activation
+    masks.activate(0, refresh=True)  # the live weights again from the perturbed kernels
     after = method.act(_obs(task), 0)
     with torch.no_grad():
         for original, value in zip(
-            [o for n in range(len(masks.networks)) for o in masks.originals(n)], saved
+            [o for n in range(len(masks.networks)) for o in masks.assembled(n)], saved
         ):
             original.copy_(value)
+    masks.activate(0, refresh=True)
     np.testing.assert_array_equal(before, after)
+    np.testing.assert_array_equal(method.act(_obs(task), 0), before)
 
 
 @pytest.mark.parametrize("mode", ["shared", "per_task", "frozen_after_first"])

@@ -1,8 +1,9 @@
-"""The weight mask the parameter-isolation strategies share (SWA's ``masks``, ``packnet``).
+"""The weight mask PackNet (``packnet``) computes with (SWA's ``masks`` keep W * M as the
+weight itself instead, ``strategies/masks.py``).
 
 Registered with ``torch.nn.utils.parametrize`` on a layer's ``weight``: the layer then
-computes with ``weight * mask`` while the optimizer updates the original weight; each
-strategy writes the mask of the task it trains or acts for.
+computes with ``weight * mask`` while the optimizer updates the original weight; PackNet
+writes the mask of the task it trains or acts for.
 """
 
 from __future__ import annotations

@@ -67,35 +67,19 @@ def ema_step(
     start: int,
     every: int,
     decay: float,
-    weights: dict[torch.Tensor, torch.Tensor] | None = None,
 ) -> str | None:
     """After update ``num_updates`` (counted from 1): EMA = online before ``start`` updates,
     then EMA <- decay EMA + (1 - decay) online every ``every`` updates (buffers copied).
 
-    ``weights`` (optional) maps some EMA parameters to per-position lerp weights of their
-    shape: those move by ``weights`` instead of ``1 - decay`` (a weight of 0 leaves a position
-    exactly as it was: ``e + 0 * (o - e)``), in the same single pass. SWA's masks give the
-    positions outside the training task's mask weight 0, so the EMA's earlier-task kernels
-    need no restore after the step.
-
-    Returns what changed the EMA: ``"copy"``, ``"lerp"``, ``"masked_lerp"`` (a lerp with
-    ``weights``), or None (this update left it as it was)."""
+    Returns what changed the EMA: ``"copy"``, ``"lerp"``, or None (this update left it as it
+    was)."""
     if num_updates < start:
         copy_to_ema(online, ema)
         return "copy"
     if num_updates % every:
         return None
     ema_parameters, online_parameters, ema_buffers, online_buffers = ema_pairs(online, ema)
-    if weights:
-        plain = [(e, o) for e, o in zip(ema_parameters, online_parameters) if e not in weights]
-        weighted = [(e, o) for e, o in zip(ema_parameters, online_parameters) if e in weights]
-        if plain:
-            torch._foreach_lerp_([e for e, _ in plain], [o for _, o in plain], 1.0 - decay)
-        torch._foreach_lerp_(
-            [e for e, _ in weighted], [o for _, o in weighted], [weights[e] for e, _ in weighted]
-        )
-    else:
-        torch._foreach_lerp_(ema_parameters, online_parameters, 1.0 - decay)
+    torch._foreach_lerp_(ema_parameters, online_parameters, 1.0 - decay)
     if ema_buffers:
         torch._foreach_copy_(ema_buffers, online_buffers)
-    return "masked_lerp" if weights else "lerp"
+    return "lerp"

@@ -8,7 +8,8 @@ ConvTranspose1d upsampling with skip connections. The condition (a return, a tas
 is embedded beside the diffusion step and dropped per row for classifier-free guidance.
 
 Every Conv1d / ConvTranspose1d is a real module called through its ``forward``, so the
-masks and PackNet strategies can parametrize ``.weight`` (torch.nn.utils.parametrize).
+PackNet strategy can parametrize ``.weight`` (torch.nn.utils.parametrize) and the SWA masks
+write it.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ class SinusoidalPosEmb(nn.Module):
 class Conv1d(nn.Conv1d):
     """``nn.Conv1d`` computed on the CPU as im2col plus one matrix product.
 
-    Same parameters and state-dict keys (parametrizations such as the SWA masks apply to
+    Same parameters and state-dict keys (parametrizations such as PackNet's masks apply to
     ``weight`` as usual), same result up to float rounding. The U-Net's inputs are tiny
     (batch x channels x horizon <= 32), where oneDNN's per-call cost dominates; the
     comparison with PyTorch's own convolution is ``test_conv_implementation`` in

@@ -118,7 +118,6 @@ class DiffuserLearner(Learner):
         self._padded = False  # whether any mask leaves a dim out (known on the host: no sync)
         self.num_updates = 0
         self.last_ema_update: str | None = "copy"  # set by after_step
-        self._ema_weights: dict[torch.Tensor, torch.Tensor] | None = None  # restrict_ema
         self._last_losses: dict[str, torch.Tensor] = {}
 
     def set_observation_masks(self, masks: torch.Tensor) -> None:
@@ -245,19 +244,6 @@ class DiffuserLearner(Learner):
     def reset_ema(self) -> None:
         copy_to_ema(self.unet, self.ema_unet)
 
-    @torch.no_grad()
-    def restrict_ema(self, keep: dict[torch.Tensor, torch.Tensor] | None) -> None:
-        """EMA steps move the given EMA parameters only where ``keep`` (their shape, 0/1) is 1,
-        the rest of each exactly unchanged (``ema_step``'s ``weights``); None lifts it. SWA's
-        masks restrict the EMA's kernels to the training task's positions."""
-        if not keep:
-            self._ema_weights = None
-            return
-        rate = 1.0 - float(self.config["ema_decay"])
-        self._ema_weights = {
-            e: k.to(dtype=e.dtype, device=e.device) * rate for e, k in keep.items()
-        }
-
     def get_extra_state(self) -> dict:
         """The EMA schedule's counter travels with the state dict (a resumed run continues it)."""
         return {"num_updates": self.num_updates}
@@ -270,8 +256,8 @@ class DiffuserLearner(Learner):
         """Call after every optimizer step: EMA = online before ``ema_start`` updates, then
         EMA <- decay EMA + (1 - decay) online every ``ema_every`` updates (buffers copied)."""
         self.num_updates += 1
-        # what the step did to the EMA ("copy", "lerp" or None): SWA restores the EMA's
-        # positions outside the task's mask only when the EMA changed
+        # what the step did to the EMA ("copy", "lerp" or None): SWA copies the assembled
+        # kernels in the copy phase and re-zeroes the EMA only when it changed
         self.last_ema_update = ema_step(
             self.unet,
             self.ema_unet,
@@ -279,7 +265,6 @@ class DiffuserLearner(Learner):
             int(self.config["ema_start"]),
             int(self.config["ema_every"]),
             float(self.config["ema_decay"]),
-            weights=self._ema_weights,
         )
 
     # acting ----------------------------------------------------------------------------

@@ -2,22 +2,29 @@
 
 Each task i owns a random set M_i of kernel positions, drawn from the positions no
 earlier task owns (mask rate 1/I for I tasks, drawn per layer so every layer keeps
-capacity for every task). Training task i runs masked forward passes (W * M_i) with a
-dense optimizer; after every update, every position outside M_i is restored to its value
-at the start of the task, in the online network and, when the update changed the EMA, in
-the EMA network, so earlier tasks' kernel weights stay bit-identical whatever the optimizer
-or the EMA does. Where nothing can move them the restore is skipped: in the online network
-with Adam without weight decay (``restore_needed``: the masked forward gives every position
-outside M_i a zero gradient, and a fresh Adam leaves a position whose gradient was always
-zero exactly as it was, its moments 0 and its step 0 / eps), and in the EMA on updates that
-left it unchanged or copied the online network (before ``ema_start`` the EMA is the online
-network). The EMA's steps themselves move only M_i's kernel positions (the learner's
-``restrict_ema``: a lerp with weight 1 - decay on M_i and 0 elsewhere, one pass), so they
-need no restore either; with a learner without that hook a plain lerp would pull the EMA's
-values outside M_i toward the online ones, and it is restored. The property stays tested on
-the real method (tests/test_vqcd.py) and on the restore with an optimizer that does move
-them. The live kernel tensor is then the assembled tensor W = sum_i M_i * W_i at every moment
-("weights assembling", done progressively: no per-task checkpoint of the kernels is kept).
+capacity for every task). The paper's network computes with W * M_i while task i trains
+or acts; this implementation computes the same values without a multiply in every
+forward and backward:
+
+- Each masked conv keeps the assembled tensor W = sum_k M_k * W_k (every task's positions,
+  the initial values at the free ones; "weights assembling", done progressively: no
+  per-task checkpoint of the kernels is kept), in ``TaskMasks.weights`` and in its state
+  dict, not in the network (the EMA step copies the networks' buffers).
+- The conv's own weight, a plain parameter P, holds W * M_active: the active task's values
+  and zeros elsewhere, so the forward computes exactly what W * M_active computes.
+  ``activate`` first writes P's positions back into W for the task being left, then
+  materializes P = W * M_new (None: the union of the trained positions).
+- While task i trains, P's gradient is masked once per update (``mask_gradients``, the
+  strategy's ``after_backward``, before clipping and the optimizer): the gradient W * M_i
+  gives the kernel. With Adam without weight decay (``restore_needed`` False) a position
+  whose gradient is always zero keeps its value, so P stays 0 outside M_i; otherwise P is
+  re-zeroed outside M_i after each step (``rezero``), in the EMA too when the step changed
+  it. Earlier tasks' positions live only in W, where only the active task's positions are
+  written back (``sync``): they stay bit-identical whatever the optimizer or the EMA does.
+- The EMA network gets the same treatment (its own P and W). Its lerp toward the online P
+  needs no per-position weights: both are 0 outside M_i, and only M_i is written back. In
+  the EMA's copy phase (EMA = online), the EMA's W takes the online W once per task, as a
+  copy of the whole parametrized network did.
 
 What the paper's masks do not cover (conv biases, GroupNorm affines, the time and return
 MLPs, and optionally the inverse dynamics) is kept per task: a copy is saved at the end of
@@ -26,9 +33,10 @@ corl-bench choice), or shared and trained by every task (``unmasked: shared``).
 
 Capacity release: when a new task finds fewer free positions than its share (a sequence
 longer than planned), each earlier task gives up its ``release_fraction`` lowest-|w|
-positions (magnitude pruning). The paper keeps each task above 90% of its score while
-doing so; checking that needs the task's data or its evaluation, which the protocol does
-not give a method, so this implementation prunes by magnitude only (noted in the card).
+positions of the assembled kernels (magnitude pruning). The paper keeps each task above
+90% of its score while doing so; checking that needs the task's data or its evaluation,
+which the protocol does not give a method, so this implementation prunes by magnitude only
+(noted in the card).
 """
 
 from __future__ import annotations
@@ -37,7 +45,6 @@ import torch
 from torch import nn
 from torch.nn.utils import parametrize
 
-from corl_bench.methods.masking import MaskParametrization
 from corl_bench.methods.registry import register_strategy
 from corl_bench.methods.strategies.base import Strategy
 
@@ -60,8 +67,14 @@ def masked_convs(module: nn.Module) -> list[nn.Module]:
     return [m for m in module.modules() if isinstance(m, MASKED_TYPES)]
 
 
+# TaskMasks.active while P holds no task's live values (before the first activate: all of W;
+# after an ownership change): nothing to write back, and the next activate materializes P
+DETACHED = "detached"
+
+
 class TaskMasks:
-    """Ownership of every kernel position: -1 = free, k = owned by task k."""
+    """Ownership of every kernel position (-1 = free, k = owned by task k), the assembled
+    kernels W of every network and the live weights P = W * M_active."""
 
     def __init__(
         self, networks: list[nn.Module], num_tasks: int, seed: int, rate: float | None = None
@@ -73,19 +86,35 @@ class TaskMasks:
         self.layers = [masked_convs(net) for net in networks]
         for layers in self.layers:
             for conv in layers:
-                if not parametrize.is_parametrized(conv, "weight"):
-                    parametrize.register_parametrization(
-                        conv, "weight", MaskParametrization(conv.weight.shape, conv.weight.device)
-                    )
+                if parametrize.is_parametrized(conv, "weight"):
+                    raise ValueError("SWA's masks need plain conv weights (not parametrized)")
+        self.weights = [[conv.weight.detach().clone() for conv in layers] for layers in self.layers]
         self.owner = [
-            torch.full(conv.parametrizations.weight.original.shape, -1, dtype=torch.int16)
-            for conv in self.layers[0]
+            torch.full(conv.weight.shape, -1, dtype=torch.int16) for conv in self.layers[0]
         ]
-        self.active: int | None = None
-        self._prepared = None  # (task, snapshot, factors and frozen parts) of restore_outside
+        self.active: int | None | str = DETACHED
+        self._masks: dict = {}  # (task, network) -> 0/1 kernels on the weights' device
 
-    def originals(self, network_index: int) -> list[torch.Tensor]:
-        return [conv.parametrizations.weight.original for conv in self.layers[network_index]]
+    def live(self, network_index: int) -> list[torch.Tensor]:
+        """The conv weights the network computes with (P = W * M_active)."""
+        return [conv.weight for conv in self.layers[network_index]]
+
+    def assembled(self, network_index: int) -> list[torch.Tensor]:
+        """The assembled kernels W of a network, the active task's live values written in."""
+        self.sync()
+        return self.weights[network_index]
+
+    def mask(self, task: int | None, network_index: int) -> list[torch.Tensor]:
+        """task's positions (None: every owned one) as 0/1 kernels of the network's dtype."""
+        key = (task, network_index)
+        if key not in self._masks:
+            self._masks[key] = [
+                ((owner == task) if task is not None else (owner >= 0)).to(
+                    device=weight.device, dtype=weight.dtype
+                )
+                for owner, weight in zip(self.owner, self.weights[network_index])
+            ]
+        return self._masks[key]
 
     @property
     def total_positions(self) -> int:
@@ -96,9 +125,10 @@ class TaskMasks:
 
     def assign(self, task: int, release_fraction: float = 0.5) -> None:
         """Draw task's positions among the free ones, ``rate`` of each layer."""
-        self._prepared = None
+        self.sync()  # the active task's values into W before any position changes hands
         if any(bool((o == task).any()) for o in self.owner):
             return  # already owns positions (resumed run)
+        self._masks.clear()
         for index, owner in enumerate(self.owner):
             want = max(1, int(self.rate * owner.numel()))  # floor: I tasks fit without release
             free = torch.nonzero(owner.view(-1) == -1).view(-1)
@@ -109,10 +139,13 @@ class TaskMasks:
                 torch.randperm(free.numel(), generator=self.generator)[: min(want, free.numel())]
             ]
             owner.view(-1)[chosen] = task
+        # an activated task's positions changed (a task acted before it trained, or gave some
+        # up): P no longer matches them
+        self.active = DETACHED
 
     def _release(self, layer: int, fraction: float) -> None:
         owner = self.owner[layer]
-        weight = self.originals(0)[layer].detach()
+        weight = self.weights[0][layer].detach().cpu()
         for task in sorted({int(t) for t in owner.unique().tolist() if t >= 0}):
             positions = torch.nonzero(owner.view(-1) == task).view(-1)
             count = int(fraction * positions.numel())
@@ -120,86 +153,72 @@ class TaskMasks:
                 magnitudes = weight.view(-1)[positions].abs()
                 owner.view(-1)[positions[torch.argsort(magnitudes)[:count]]] = -1
 
-    def activate(self, task: int | None) -> None:
-        if task == self.active:
+    @torch.no_grad()
+    def sync(self) -> None:
+        """Write the live values of the active task's positions back into W (a task that only
+        acted writes back the values it was given)."""
+        if self.active is None or self.active == DETACHED:
             return
-        for layers in self.layers:
-            for conv, owner in zip(layers, self.owner):
-                mask = (owner == task) if task is not None else (owner >= 0)
-                conv.parametrizations.weight[0].mask.copy_(
-                    mask.to(conv.parametrizations.weight[0].mask.dtype)
-                )
-        self.active = task
-
-    def ema_weights(self, task: int) -> dict[torch.Tensor, torch.Tensor]:
-        """The EMA copies' kernels -> task's positions (0/1), for an EMA step that moves only
-        them (``ema_step``'s ``weights``, through ``restrict_ema``)."""
-        return {
-            original: (owner == task).to(device=original.device, dtype=original.dtype)
-            for n in range(1, len(self.networks))
-            for original, owner in zip(self.originals(n), self.owner)
-        }
-
-    def snapshot(self) -> list[list[torch.Tensor]]:
-        return [[o.detach().clone() for o in self.originals(n)] for n in range(len(self.networks))]
+        for n in range(len(self.networks)):
+            for weight, live, keep in zip(self.weights[n], self.live(n), self.mask(self.active, n)):
+                weight.copy_(torch.where(keep.bool(), live, weight))
 
     @torch.no_grad()
-    def restore_outside(
-        self,
-        task: int,
-        snapshot: list[list[torch.Tensor]],
-        ema_update: str | None = "lerp",
-        online: bool = True,
-    ) -> None:
-        """Every position outside task's mask back to its snapshot value, in the trained network
-        (unless ``online`` is False: the caller knows its optimizer left them) and in the EMA
-        copies as the update left them (``ema_update``, what ``ema_step`` did): ``"lerp"`` (or
-        unknown) restores them the same way, ``"copy"`` (EMA = online) copies the restored
-        kernels again (nothing when the online network was not restored: its copy is already
-        right), None (the EMA did not change) and ``"masked_lerp"`` (a lerp that moved only
-        the task's positions, ``ema_weights``) leave them.
+    def activate(self, task: int | None, refresh: bool = False) -> None:
+        """Make task's positions live (None: every trained one): P = W * M_task, after the
+        task being left wrote its values back. ``refresh`` materializes P again even when
+        task is already active (after W was written from outside)."""
+        if task == self.active and not refresh:
+            return
+        self.sync()
+        for n in range(len(self.networks)):
+            live = torch._foreach_mul(self.weights[n], self.mask(task, n))
+            torch._foreach_copy_(self.live(n), live)
+        self.active = task
 
-        Runs after every update, so a restore is two fused in-place ops per network,
-        ``w <- w * keep + before * (1 - keep)``, with ``keep`` and the frozen part computed once
-        per (task, snapshot); exact, since the kept values are multiplied by 1 and added to 0.
-        (Restoring by index, ``index_copy_`` of the positions outside the mask, was tried and
-        was slower: docs/performance.md, SWA's masks.)"""
-        cached = self._prepared
-        if cached is None or cached[0] != task or cached[1] is not snapshot:
-            keep = [owner == task for owner in self.owner]
-            prepared = []
-            for frozen in snapshot:
-                factors = [
-                    k.to(device=before.device, dtype=before.dtype)
-                    for k, before in zip(keep, frozen)
-                ]
-                fixed = [
-                    torch.where(k.to(before.device), torch.zeros_like(before), before)
-                    for k, before in zip(keep, frozen)
-                ]
-                prepared.append((factors, fixed))
-            cached = self._prepared = (task, snapshot, prepared)
-        for network_index, (factors, fixed) in enumerate(cached[2]):
-            originals = self.originals(network_index)
-            if (network_index == 0 and not online) or (
-                network_index and ema_update in (None, "masked_lerp")
-            ):
-                continue
-            if network_index and ema_update == "copy":
-                if online:
-                    torch._foreach_copy_(originals, self.originals(0))
-                continue
-            torch._foreach_mul_(originals, factors)
-            torch._foreach_add_(originals, fixed)
+    @torch.no_grad()
+    def mask_gradients(self) -> None:
+        """The trained network's kernel gradients times the active mask (after the backward,
+        before clipping and the optimizer): the gradient a W * M_active forward gives W."""
+        pairs = [
+            (live.grad, keep)
+            for live, keep in zip(self.live(0), self.mask(self.active, 0))
+            if live.grad is not None
+        ]
+        if pairs:
+            torch._foreach_mul_([g for g, _ in pairs], [k for _, k in pairs])
+
+    @torch.no_grad()
+    def rezero(self, networks: tuple[int, ...] | None = None) -> None:
+        """Zero the live weights outside the active mask (for optimizers that may move
+        zero-gradient weights: ``restore_needed``), in ``networks`` (default all)."""
+        for n in networks if networks is not None else range(len(self.networks)):
+            torch._foreach_mul_(self.live(n), self.mask(self.active, n))
+
+    @torch.no_grad()
+    def copy_assembled(self, source: int, target: int) -> None:
+        """W of network ``target`` <- W of network ``source`` (the EMA's copy phase)."""
+        torch._foreach_copy_(self.weights[target], self.weights[source])
 
     def state_dict(self) -> dict:
-        return {"owner": [o.clone() for o in self.owner], "generator": self.generator.get_state()}
+        self.sync()
+        return {
+            "owner": [o.clone() for o in self.owner],
+            "generator": self.generator.get_state(),
+            "weights": [[w.detach().clone() for w in ws] for ws in self.weights],
+            "active": self.active,
+        }
 
+    @torch.no_grad()
     def load_state_dict(self, state: dict) -> None:
+        """Owner, generator and assembled kernels; the live weights P travel in the networks'
+        own state dicts and match the saved ``active``."""
         self.owner = [o.clone() for o in state["owner"]]
         self.generator.set_state(state["generator"])
-        self.active = None
-        self._prepared = None
+        for weights, saved in zip(self.weights, state["weights"]):
+            torch._foreach_copy_(weights, [w.to(weights[0].device) for w in saved])
+        self.active = state["active"]
+        self._masks.clear()
 
 
 @register_strategy("masks")
@@ -219,11 +238,11 @@ class SelectiveWeightsActivation(Strategy):
         self.masks = TaskMasks(
             networks, count, seed=self.method.seed, rate=self.config.get("mask_rate")
         )
-        self._restore_online = True  # whether the optimizer can move positions outside the mask
-        self._masked_ids = {id(o) for n in range(len(networks)) for o in self.masks.originals(n)}
+        self._restore = True  # whether the optimizer can move positions outside the mask
+        self._ema_copied = False  # the EMA's W took the online W in this task's copy phase
+        self._masked_ids = {id(w) for n in range(len(networks)) for w in self.masks.live(n)}
         self._initial = self._unmasked_state()
         self._per_task: dict[int, dict[str, torch.Tensor]] = {}
-        self._snapshot = None
         self._current: int | None = None  # whose masks and unmasked copy are loaded
         self._training: int | None = None  # the task being learned
 
@@ -243,11 +262,7 @@ class SelectiveWeightsActivation(Strategy):
         for name, tensor in list(self.learner.named_parameters()) + list(
             self.learner.named_buffers()
         ):
-            if (
-                id(tensor) in self._masked_ids
-                or name.endswith(".mask")
-                or not self._is_per_task(name)
-            ):
+            if id(tensor) in self._masked_ids or not self._is_per_task(name):
                 continue
             state[name] = tensor.detach().clone()
         return state
@@ -296,26 +311,25 @@ class SelectiveWeightsActivation(Strategy):
         ):
             self.learner.inverse_dynamics.requires_grad_(False)
         self._training = task.index
-        self._snapshot = self.masks.snapshot()
-        if hasattr(self.learner, "restrict_ema"):  # EMA steps move only the task's positions
-            self.learner.restrict_ema(self.masks.ema_weights(task.index))
+        self._ema_copied = False
         self.method.reset_optimizer(self.learner)
-        self._restore_online = restore_needed(self.method.optimizer)
+        self._restore = restore_needed(self.method.optimizer)
+
+    def after_backward(self, learner) -> None:
+        self.masks.mask_gradients()
 
     def after_step(self, learner) -> None:
-        self.masks.restore_outside(
-            self._training,
-            self._snapshot,
-            getattr(learner, "last_ema_update", "lerp"),
-            online=self._restore_online,
-        )
+        update = getattr(learner, "last_ema_update", "lerp")
+        if update == "copy" and not self._ema_copied:
+            for n in range(1, len(self.masks.networks)):  # EMA = online outside M_i as well
+                self.masks.copy_assembled(0, n)
+            self._ema_copied = True
+        if self._restore:  # the optimizer may have moved P outside M_i (and the EMA after it)
+            self.masks.rezero(None if update is not None else (0,))
 
     def on_task_end(self, task, data) -> None:
         if self._current == task.index:
             self._per_task[task.index] = self._unmasked_state()
-        self._snapshot = None
-        if hasattr(self.learner, "restrict_ema"):
-            self.learner.restrict_ema(None)
 
     def state_dict(self) -> dict:
         return {
@@ -330,8 +344,7 @@ class SelectiveWeightsActivation(Strategy):
         self.masks.load_state_dict(state["masks"])
         self._per_task, self._initial = state["per_task"], state["initial"]
         self._current = None
-        if self._training is not None and hasattr(self.learner, "restrict_ema"):
-            self.learner.restrict_ema(self.masks.ema_weights(self._training))
+        self._ema_copied = False
 
     def parameters_kept(self) -> int:
         """Per-task copies of the unmasked parameters (counted in the footprint)."""
