@@ -30,9 +30,11 @@ def update_call(
     loss_fn: Callable[[], torch.Tensor],
     after: Callable[[], object] | None = None,
     fast=None,
+    after_backward: Callable[[], object] | None = None,
 ) -> Callable[[], None]:
     """The update as a call without arguments; ``fast`` is a ``corl_bench.methods.accel``
-    ``FastPath`` (None: eager fp32)."""
+    ``FastPath`` (None: eager fp32); ``after_backward`` runs between the backward and the
+    optimizer step (SWA's gradient mask)."""
 
     def update() -> None:
         if fast is None:
@@ -42,6 +44,8 @@ def update_call(
                 loss = loss_fn()
         optimizer.zero_grad(set_to_none=True)
         loss.float().backward()
+        if after_backward is not None:
+            after_backward()
         optimizer.step()
         if after is not None:
             after()
@@ -75,9 +79,14 @@ def diffuser_batch(
 
 
 def diffuser_update(
-    learner: DiffuserLearner, batch: dict[str, torch.Tensor], after=None, fast=None
+    learner: DiffuserLearner,
+    batch: dict[str, torch.Tensor],
+    after=None,
+    fast=None,
+    after_backward=None,
 ) -> Callable[[], None]:
-    """One diffuser update: Adam at lr 2e-4, the EMA step, then ``after``."""
+    """One diffuser update: ``after_backward`` after the backward, Adam at lr 2e-4, the EMA
+    step, then ``after``."""
     optimizer = adam([p for p in learner.parameters() if p.requires_grad], lr=2e-4)
 
     def after_step() -> None:
@@ -85,4 +94,4 @@ def diffuser_update(
         if after is not None:
             after()
 
-    return update_call(optimizer, lambda: learner.loss(batch), after_step, fast)
+    return update_call(optimizer, lambda: learner.loss(batch), after_step, fast, after_backward)

@@ -4,11 +4,12 @@ learner.
 Prints, on the GPU it finds (``--device cuda``):
 
 1. one training update as VQ-CD runs it (the paper-size diffuser learner, batch 32, under
-   SWA's task masks: masked forward, backward, Adam, EMA, restore outside the mask) and one
-   action generation with 10 DDIM steps (K = 200, stride 20; 1 and 10 envs), each for
-   eager fp32, bf16 autocast and fp32 with ``torch.compile(mode="reduce-overhead")`` (CUDA
-   graphs), beside the paper's figures (0.089 s per update and 0.29 s per action generation
-   on an RTX 3090, VQ-CD arXiv 2410.15698);
+   SWA's task masks: forward, backward, gradient masked, Adam, EMA, and the re-zeroing
+   outside the mask where the optimizer needs it) and one action generation with 10 DDIM
+   steps (K = 200, stride 20; 1 and 10 envs), each for eager fp32, bf16 autocast and fp32
+   with ``torch.compile(mode="reduce-overhead")`` (CUDA graphs), beside the paper's figures
+   (0.089 s per update and 0.29 s per action generation on an RTX 3090, VQ-CD arXiv
+   2410.15698);
 2. the peak GPU memory of those calls (``torch.cuda.max_memory_allocated``);
 3. ``corl-bench run --methods vqcd --seq d4rl-m --preset paper --set run.steps_per_task=300``
    end to end (a subprocess, with ``--e2e-set`` overrides: by default the datasets are built
@@ -119,7 +120,6 @@ def _build(
     masks = TaskMasks([learner.unet, learner.ema_unet], tasks, seed=0)
     masks.assign(0)
     masks.activate(0)
-    frozen = masks.snapshot()
     fast = FastPath(device, precision, compile_mode)
     fast.compile(learner)
     optimizer = adam(
@@ -137,9 +137,10 @@ def _build(
 
     def after():
         learner.after_step()
-        masks.restore_outside(0, frozen, learner.last_ema_update, online=restore)  # as SWA
+        if restore:  # as SWA
+            masks.rezero(None if learner.last_ema_update is not None else (0,))
 
-    update = update_call(optimizer, loss, after, fast)
+    update = update_call(optimizer, loss, after, fast, masks.mask_gradients)
 
     def act(envs: int):
         observations = (

@@ -48,43 +48,45 @@ def test_act(benchmark, size, num_envs):
 
 
 def masked_update(learner, variant: str):
-    """The update's after-step for ``variant``: ``unmasked`` (None), ``masked`` (SWA as vqcd
-    runs it, ``SelectiveWeightsActivation``: the harness's Adam has no weight decay, so the
-    online network is not restored, ``masks.restore_needed``, and the EMA's lerp steps move
-    only the task's positions, ``restrict_ema``, so the EMA is never restored; in the EMA's
-    copy phase, ``ema_start`` 2000 here, neither runs), ``masked_restore`` (the same with a
-    plain EMA lerp restored outside the mask after it, the mechanics before ``restrict_ema``)
-    or ``masked_before`` (SWA's earliest mechanics: both networks restored after every update,
-    the EMA's parameter pairs walked at every update)."""
-    from corl_bench.methods.strategies.masks import TaskMasks, restore_needed
+    """The update's hooks ``(after_backward, after_step)`` for ``variant``: ``unmasked``
+    (none), ``masked`` (SWA as vqcd runs it, ``SelectiveWeightsActivation``: the conv
+    weights hold W * M, the gradient masked once after the backward; the harness's Adam has
+    no weight decay, so nothing is re-zeroed after the step, ``masks.restore_needed``) or
+    ``parametrized`` (SWA's earlier mechanics without their restores: a ``W * M``
+    parametrization of every masked conv in both networks, the multiply in every forward
+    and its mirror in the backward; their EMA lerp also read per-position weights, so this
+    variant is a lower bound of their cost)."""
+    from torch.nn.utils import parametrize
+
+    from corl_bench.methods.masking import MaskParametrization
+    from corl_bench.methods.strategies.masks import TaskMasks, masked_convs
 
     if variant == "unmasked":
-        return None
+        return None, None
     masks = TaskMasks([learner.unet, learner.ema_unet], num_tasks=3, seed=0)
     masks.assign(0)
     masks.activate(0)
-    frozen = masks.snapshot()
-    if variant in ("masked", "masked_restore"):
-        if variant == "masked":
-            learner.restrict_ema(masks.ema_weights(0))
-        online = restore_needed(adam(learner.parameters(), lr=2e-4))
-        return lambda: masks.restore_outside(0, frozen, learner.last_ema_update, online=online)
-    return lambda: masks.restore_outside(0, frozen)
+    if variant == "masked":
+        return masks.mask_gradients, None
+    for n, network in enumerate((learner.unet, learner.ema_unet)):
+        for conv, weight, keep in zip(masked_convs(network), masks.assembled(n), masks.mask(0, n)):
+            with torch.no_grad():
+                conv.weight.copy_(weight)
+            parametrize.register_parametrization(conv, "weight", MaskParametrization(keep.shape))
+            conv.parametrizations.weight[0].mask.copy_(keep)
+    return None, None
 
 
-@pytest.mark.parametrize("variant", ["unmasked", "masked", "masked_restore", "masked_before"])
-def test_masked_update_overhead(benchmark, monkeypatch, variant):
-    """SWA's cost: the same quick-size update with and without the task masks (parametrized
-    conv kernels plus the restore-outside-the-mask step after the optimizer), and with SWA's
-    earlier mechanics (``masked_update``). The ratio of the means to ``unmasked`` is the
-    masking overhead (``benchmarks/scripts/speed_ab.py masks`` times the three interleaved)."""
-    from corl_bench.methods.diffusion import ema
-
-    if variant == "masked_before":
-        monkeypatch.setattr(ema, "ema_pairs", ema._ema_pairs)
+@pytest.mark.parametrize("variant", ["unmasked", "masked", "parametrized"])
+def test_masked_update_overhead(benchmark, variant):
+    """SWA's cost: the same quick-size update with and without the task masks, and with the
+    parametrized ``W * M`` multiply SWA used before (``masked_update``). The ratio of the
+    means to ``unmasked`` is the masking overhead (``benchmarks/scripts/speed_ab.py masks``
+    times the three interleaved)."""
     learner = diffuser_learner("quick")
+    after_backward, after = masked_update(learner, variant)
     update = diffuser_update(
-        learner, diffuser_batch(CONFIGS["quick"]["horizon"]), masked_update(learner, variant)
+        learner, diffuser_batch(CONFIGS["quick"]["horizon"]), after, after_backward=after_backward
     )
     update()
     benchmark.pedantic(update, rounds=5, iterations=1)

@@ -10,10 +10,10 @@ machine the ratio of the medians means something where wall times do not. Pairs:
   batched, against both off (``Conv1d.trim_taps``, ``TemporalUnet.batch_embeddings``); with
   the roofline fraction of each (the dense convolution's FLOPs over this core's 512 x 512
   fp32 matmul rate, as ``benchmarks/roofline.py``).
-- ``masks``: the quick update unmasked, under SWA's masks as vqcd runs them, and under
-  SWA's earlier mechanics (``test_bench_diffuser.masked_update``); in the EMA's copy phase
-  (``ema_start`` 2000), or with ``--ema-every-update`` after it with an EMA step at every
-  update (``ema_start: 0, ema_every: 1``), where the EMA restore runs every time.
+- ``masks``: the quick update unmasked, under SWA's masks as vqcd runs them, and with the
+  parametrized ``W * M`` multiply SWA used before (``test_bench_diffuser.masked_update``);
+  in the EMA's copy phase (``ema_start`` 2000), or with ``--ema-every-update`` after it
+  with an EMA step at every update (``ema_start: 0, ema_every: 1``).
 - ``eval``: an evaluation of a diffusion policy (ewc at quick, d4rl-m, 5 envs per task,
   episodes cut to 40 steps), one task after the other against all tasks in one batched call
   per env step; CPU seconds per env step (the simulator's included).
@@ -92,31 +92,15 @@ def masks(rounds: int, ema_every_update: bool = False) -> None:
     from calls import DIFFUSER_SIZES, diffuser_batch, diffuser_learner, diffuser_update
     from test_bench_diffuser import masked_update
 
-    from corl_bench.methods.diffusion import ema
-
-    def uncached():
-        @contextlib.contextmanager
-        def context():
-            cached = ema.ema_pairs
-            ema.ema_pairs = ema._ema_pairs
-            try:
-                yield
-            finally:
-                ema.ema_pairs = cached
-
-        return context
-
     calls = {}
-    for variant in ("unmasked", "masked", "masked_restore", "masked_before"):
+    for variant in ("unmasked", "masked", "parametrized"):
         schedule = {"ema_start": 0, "ema_every": 1} if ema_every_update else {}
         learner = diffuser_learner("quick", **schedule)
         batch = diffuser_batch(DIFFUSER_SIZES["quick"]["horizon"])
-        update = diffuser_update(learner, batch, masked_update(learner, variant))
+        after_backward, after = masked_update(learner, variant)
+        update = diffuser_update(learner, batch, after, after_backward=after_backward)
         update()
-        calls[variant] = (
-            update,
-            uncached() if variant == "masked_before" else contextlib.nullcontext,
-        )
+        calls[variant] = (update, contextlib.nullcontext)
     medians = _interleaved(calls, rounds)
     base = medians["unmasked"]
     for variant, seconds in medians.items():
