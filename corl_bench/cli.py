@@ -168,6 +168,11 @@ def _build_parser() -> argparse.ArgumentParser:
         "--limit", type=int, default=None, help="use only the first N pre-training tasks"
     )
     pretrain.add_argument("--no-progress", action="store_true")
+    pretrain.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress lines on a stderr that is not a terminal (logs, batch jobs)",
+    )
 
     tune = commands.add_parser("tune", help="Optuna tuning of a method's search space")
     tune.add_argument("--method", default=None)
@@ -556,6 +561,7 @@ def _behavior(args) -> int:
 
 def _cmd_pretrain(args) -> int:
     from corl_bench.pretraining import pretrain
+    from corl_bench.progress import ProgressLog
     from corl_bench.sequences import get_sequence
 
     path = pretrain(
@@ -566,6 +572,7 @@ def _cmd_pretrain(args) -> int:
         args.assignments,
         progress=_progress(args),
         limit=args.limit,
+        log=ProgressLog() if _log_lines(args) else None,
     )
     print(f"backbone: {path}")
     return 0

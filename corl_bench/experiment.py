@@ -22,6 +22,7 @@ from corl_bench.errors import UsageError
 from corl_bench.executors import Executor, InProcessExecutor, Job, JobContext
 from corl_bench.flags import parse_list
 from corl_bench.methods.catalog import create_method, method_names
+from corl_bench.progress import ProgressLog
 from corl_bench.protocol.driver import RunOutcome, load_datasets
 from corl_bench.results import run_dir, write_json
 from corl_bench.sequences import get_sequence
@@ -192,8 +193,10 @@ def execute(
     started = time.perf_counter()
     first = next(iter(plan.configs.values()))["run"]
     sources = next(iter(plan.configs.values()))["data"]["sources"]
+    # the set-up (data build, backbone pre-training) is long work too: its own plain lines
+    setup_log = ProgressLog() if log_lines else None
     dataset_ids = ensure_sequence_data(
-        plan.sequence, first["quality"], first, progress, sources=sources
+        plan.sequence, first["quality"], first, progress, sources=sources, log=setup_log
     )
     datasets = load_datasets(
         plan.sequence,
@@ -208,7 +211,9 @@ def execute(
         name,
         config,
     ) in plan.configs.items():  # run pre-trains what it lacks, before the jobs copy the configs
-        resolve_backbone(name, config, plan.sequence, config["provenance"]["preset"], progress)
+        resolve_backbone(
+            name, config, plan.sequence, config["provenance"]["preset"], progress, setup_log
+        )
     jobs = plan_jobs(plan)
     if resume:
         check_checkpoints(plan, jobs, dataset_ids)

@@ -47,6 +47,7 @@ from corl_bench.atomic import atomic_write_bytes
 from corl_bench.config import resolve_config
 from corl_bench.errors import UsageError, unknown_choice
 from corl_bench.paths import cache_root
+from corl_bench.progress import format_duration
 from corl_bench.results import write_json
 from corl_bench.sequences import SequenceSpec, TaskSpec, adhoc_sequence
 
@@ -275,9 +276,12 @@ def pretrain(
     progress: bool = True,
     limit: int | None = None,
     config: dict | None = None,
+    log=None,
 ) -> Path:
     """Train ``method``'s learner jointly on the source's tasks; cache and return the backbone.
-    ``config``: the run's resolved config (else resolved from ``preset`` and ``assignments``)."""
+    ``config``: the run's resolved config (else resolved from ``preset`` and ``assignments``).
+    ``log`` (a ``corl_bench.progress.ProgressLog``): a line at the start and the end, and one
+    (rate-limited) per 500 steps with the loss, the time elapsed and an estimate of the rest."""
     from corl_bench.data import store
     from corl_bench.data.builders import build_task_dataset, task_dataset_id
     from corl_bench.data.sources import load_source
@@ -306,6 +310,13 @@ def pretrain(
         source, sequence, limit, quality=sequence_quality(sequence, config)
     )
     run = config["run"]
+    steps = int(run["pretrain_steps"])
+    begun = time.perf_counter()
+    if log is not None:
+        log.line(
+            f"pre-train {method} on {source}: {len(pretraining.tasks)} tasks, {steps} steps",
+            always=True,
+        )
     datasets = []
     for task in tqdm(
         pretraining.tasks, desc=f"pre-training data [{source}]", unit="task", disable=not progress
@@ -328,7 +339,6 @@ def pretrain(
     seed_everything(0)
     model = create_method(config, _padded(pretraining, sequence), seed=0)
     handle = TaskData(list(model.sequence.tasks), datasets, phase=0)
-    steps = int(run["pretrain_steps"])
     started = time.perf_counter()
     model.begin_task(model.sequence.tasks[0], handle)
     learner = model.strategy.learner
@@ -345,6 +355,13 @@ def pretrain(
             losses.append(chunk_loss / ((step % 500) + 1))
             chunk_loss = 0.0
             bar.update((step % 500) + 1)
+            if log is not None:
+                elapsed = time.perf_counter() - started
+                log.line(
+                    f"pre-train {method} step {step + 1}/{steps} loss={losses[-1]:.4f} "
+                    f"elapsed {format_duration(elapsed)} "
+                    f"eta {format_duration(elapsed / (step + 1) * (steps - step - 1))}"
+                )
     bar.close()
     handle.revoke()
     buffer = io.BytesIO()
@@ -367,6 +384,12 @@ def pretrain(
             "settings": settings,
         },
     )
+    if log is not None:
+        log.line(
+            f"pre-train {method} end: {path.name} after "
+            f"{format_duration(time.perf_counter() - begun)}",
+            always=True,
+        )
     return path
 
 
@@ -381,17 +404,23 @@ def _padded(pretraining: SequenceSpec, target: SequenceSpec) -> SequenceSpec:
 
 
 def resolve_backbone(
-    method: str, config: dict, sequence: SequenceSpec, preset: str, progress: bool = True
+    method: str,
+    config: dict,
+    sequence: SequenceSpec,
+    preset: str,
+    progress: bool = True,
+    log=None,
 ) -> None:
     """Point a ``backbone: pretrained`` config at its cached backbone, pre-training it from
-    this very config (the run's ``--set`` assignments included) if absent."""
+    this very config (the run's ``--set`` assignments included) if absent (``log``: as
+    :func:`pretrain`)."""
     strategy = config.get("strategy", {})
     if strategy.get("backbone") != "pretrained" or strategy.get("backbone_path"):
         return
     source = strategy.get("pretrain_source") or default_source(sequence)
     path = backbone_file(method, source, config, sequence)
     if not path.exists():
-        path = pretrain(method, source, sequence, preset, progress=progress, config=config)
+        path = pretrain(method, source, sequence, preset, progress=progress, config=config, log=log)
     strategy["backbone_path"] = str(path)
     config.setdefault("provenance", {})["backbone"] = json.loads(
         path.with_suffix(".json").read_text()

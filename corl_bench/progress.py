@@ -8,6 +8,10 @@ the score, the time elapsed and an estimate of the time left::
     [corl-bench 22:14:05] vqcd seed0 eval task 2/3 hopper-medium step 500/1000 mean=0.412 \
 elapsed 3m12s eta 6m40s
 
+The set-up before the jobs is logged too, through the same ``ProgressLog``: each dataset
+built (``corl_bench.data.builders.ensure_sequence_data``) and a backbone's pre-training
+(``corl_bench.pretraining.pretrain``: start, every 500 steps, end).
+
 The per-task and per-evaluation lines are rate-limited to one every ``interval`` seconds (a
 smoke run evaluates many times a second; a line that comes too soon is dropped, the next
 one carries the newer numbers); job start and end lines are always written, since they

@@ -4,6 +4,9 @@ and schedule, under a key that changes with every setting that changes the backb
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -200,7 +203,9 @@ def test_run_pretrains_what_it_lacks_and_loads_it_frozen(cw3, monkeypatch):
     assert seen[0][1][0] == pytest.approx(lr / 5) and seen[4][1][0] == pytest.approx(lr)
 
 
-def test_corl_bench_run_pretrains_from_the_runs_config_and_its_jobs_load_it(tmp_path, monkeypatch):
+def test_corl_bench_run_pretrains_from_the_runs_config_and_its_jobs_load_it(
+    tmp_path, monkeypatch, capsys
+):
     import yaml
 
     import corl_bench.pretraining as pretraining
@@ -250,6 +255,19 @@ def test_corl_bench_run_pretrains_from_the_runs_config_and_its_jobs_load_it(tmp_
     config = yaml.safe_load((out / "cw3" / "l2m" / "seed0" / "config.yaml").read_text())
     path = config["strategy"]["backbone_path"]
     assert path and torch.load(path, weights_only=True)["embed_state.weight"].shape[0] == 8
+    # pre-training is long work: on a stderr that is no terminal it logs its start, its
+    # steps and its end, before the job starts
+    lines = [
+        line for line in capsys.readouterr().err.splitlines() if line.startswith("[corl-bench ")
+    ]
+    start = next(i for i, line in enumerate(lines) if "pre-train l2m on mt40: 2 tasks," in line)
+    steps = [
+        i for i, line in enumerate(lines) if re.search(r"pre-train l2m step \d+/\d+ loss=", line)
+    ]
+    end = next(i for i, line in enumerate(lines) if "pre-train l2m end: " in line)
+    job = next(i for i, line in enumerate(lines) if "l2m seed0 start:" in line)
+    assert start < min(steps, default=end) and max(steps, default=start) < end < job, lines
+    assert Path(path).name in lines[end]
 
 
 @pytest.mark.parametrize(

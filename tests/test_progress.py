@@ -112,6 +112,24 @@ def test_a_run_whose_stderr_is_no_terminal_logs_each_job_task_and_evaluation(
     assert all(" elapsed " in line and " eta " in line for line in done)
 
 
+def test_the_set_up_logs_each_dataset_it_builds(tmp_path, capsys, cw3_smoke_data):
+    """The data build before the first job is long work too (minutes on d4rl-m): each dataset
+    built gets a line before and after, and they come before the first job's start line."""
+    out = tmp_path / "exp"
+    # one episode per task: datasets no other test built, so this run builds all three
+    assert main(["run", *ARGS, "--out", str(out), "--set", "run.dataset_episodes=1"]) == 0
+    lines = [
+        line for line in capsys.readouterr().err.splitlines() if line.startswith("[corl-bench ")
+    ]
+    builds = [line for line in lines if "] data build " in line]
+    built = [line for line in lines if "] data built " in line]
+    assert [re.search(r"\((\d)/3\)", line)[1] for line in builds] == ["1", "2", "3"], lines
+    assert all("-1ep-" in line for line in builds) and len(built) == 3
+    assert max(map(lines.index, built)) < lines.index(
+        next(line for line in lines if "finetune seed0 start:" in line)
+    )
+
+
 def test_quiet_silences_the_log_lines(tmp_path, capsys, monkeypatch, cw3_smoke_data):
     monkeypatch.setattr(progress, "DEFAULT_INTERVAL_S", 0.0)
     assert main(["run", *ARGS, "--out", str(tmp_path / "exp"), "--quiet"]) == 0

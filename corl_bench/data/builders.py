@@ -18,6 +18,7 @@ from corl_bench import __version__
 from corl_bench.data import store
 from corl_bench.envs import make_env
 from corl_bench.errors import unknown_choice
+from corl_bench.progress import format_duration
 from corl_bench.seeding import data_episode_seed
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
@@ -211,10 +212,12 @@ def ensure_sequence_data(
     progress: bool = True,
     force: bool = False,
     sources: dict[str, str | None] | None = None,
+    log=None,
 ) -> dict[str, str]:
     """Source per task name: the task's named source (sequences.yaml or ``--set
     data.sources.TASK=...``) or our built dataset, building whatever is missing.
-    ``size`` holds ``dataset_episodes`` (Meta-World) and ``dataset_transitions`` (MuJoCo)."""
+    ``size`` holds ``dataset_episodes`` (Meta-World) and ``dataset_transitions`` (MuJoCo).
+    ``log`` (a ``corl_bench.progress.ProgressLog``): one line before and after each build."""
     sequence.require_available()
     quality = quality or default_quality(sequence)
     sources = {t.name: t.source for t in sequence.tasks} | {
@@ -237,7 +240,21 @@ def ensure_sequence_data(
     )
     for task in distinct.values():
         if task in missing:
+            started = time.monotonic()
+            if log is not None:
+                which = f"{missing.index(task) + 1}/{len(missing)}"
+                log.line(
+                    f"data build {task.name} [{quality}] ({which}): "
+                    f"{task_dataset_id(task, quality, size)}",
+                    always=True,
+                )
             build_task_dataset(task, quality, size, progress)
+            if log is not None:
+                log.line(
+                    f"data built {task.name} [{quality}] in "
+                    f"{format_duration(time.monotonic() - started)}",
+                    always=True,
+                )
             bar.update(1)
         ids[task.name] = task_dataset_id(task, quality, size)
     bar.close()
