@@ -68,6 +68,7 @@ from corl_bench.errors import UsageError
 from corl_bench.methods.catalog import create_method
 from corl_bench.paths import PROJECT_ROOT
 from corl_bench.presets import get_preset
+from corl_bench.pretraining import resolve_backbone
 from corl_bench.protocol.evaluator import Evaluator
 from corl_bench.protocol.guard import TaskData
 from corl_bench.seeding import seed_everything
@@ -272,6 +273,9 @@ def run_one(
     config = resolve_config(
         card, sequence, PRESET, [*base_sets, *sets, f"run.steps_per_task={budget}"]
     )
+    # a row with strategy.backbone=pretrained loads (or first pre-trains) the backbone a
+    # run of this config would load, as corl-bench run does before its jobs
+    resolve_backbone(card, config, sequence, PRESET, progress=False)
     run = config["run"]
     dataset_id = task_dataset_id(
         task, task.quality or default_quality(sequence), get_preset(PRESET)["run"]
