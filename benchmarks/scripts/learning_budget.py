@@ -4,7 +4,7 @@ Each learner is built exactly as ``corl-bench run`` builds it (its card at the `
 preset, plus ``--set`` overrides), through the harness's own blocks: the method registry,
 a guarded ``TaskData`` handle and the evaluator. Every task of d4rl-m is given to it alone,
 as the first task of the sequence (the sequence reordered so that the task has index 0:
-vqcd trains the masked planner of task 0 with a 1/3 mask, l2m its first-task backbone),
+vqcd trains the masked planner of task 0 with a 1/3 mask, l2m its first modulator),
 trained through ``begin_task`` / ``train_steps`` and evaluated at each point of ``--points``
 (one run per (learner, task, seed)). The rows:
 
@@ -14,7 +14,10 @@ trained through ``begin_task`` / ``train_steps`` and evaluated at each point of 
 - ``diffuser-qsa``: the diffuser learner in QSA's aligned space (``vqcd`` with
   ``method.strategy=finetune``);
 - ``vqcd-task0``: vqcd as it is, masks and all, on its first task;
-- ``dt``: l2m's Decision Transformer (its first-task backbone).
+- ``dt``: l2m's Decision Transformer: ``dt [strategy.backbone=pretrained]`` on the backbone
+  L2M assumes (pre-trained on data sharing no behaviour policy with d4rl-m's, then frozen,
+  the task learned by its modulator; pre-trained first if not cached), plain ``dt`` on l2m's
+  first-task backbone (trained on the task itself).
 
 A row's records count only at its learner's current revision (``REVISIONS``: bumped, with
 a note, by any change to what the learner computes at ``quick``); the page lists older
@@ -130,28 +133,26 @@ def current(record: dict) -> bool:
     return revision(record) == max(REVISIONS[record["learner"]])
 
 
-# the default plan, most informative first: on seed 0 up to 10k updates, task by task, BC
-# (cheap, the reference) then the diffuser on padded states and in QSA's space (epsilon and
-# x0) and vqcd's task-0 planner; then QSA's latent scale (vqcd's deviations) on seed 0; then
-# the other seeds; then 20k; then the DT. A plan entry is (row, --set overrides, seeds,
-# points, tasks or None for all).
+# the default plan, most informative first: on seed 0 up to 5k updates, task by task, BC (cheap,
+# the reference), the diffuser on padded states and in QSA's space, vqcd's task-0 planner and
+# the DT on the pre-trained backbone L2M assumes; then seeds 1-2 up to 5k (the quick budget,
+# 2k, and the 0.8x-BC targets read over three seeds); then 10k and 20k on every seed; then the
+# DT on l2m's first-task backbone (what l2m trains without pre-training data). A plan entry
+# is (row, --set overrides, seeds, points, tasks or None for all). Options explored on one
+# seed (QSA's latent scale, the prediction target, dim_mults) are run with --learners/--set.
 _FIRST = [
     ("bc", ()),
     ("diffuser-pad", ()),
     ("diffuser-qsa", ()),
     ("vqcd-task0", ()),
-]
-_SCALE = [
-    ("diffuser-qsa", ("alignment.standardize_states=false",)),
-    ("diffuser-pad", ("learner.prediction=epsilon",)),
+    ("dt", ("strategy.backbone=pretrained",)),
 ]
 _TASKS = ("hopper", "walker2d", "halfcheetah")
 DEFAULT_PLAN = [
-    *[(name, sets, (0,), POINTS[:4], (task,)) for task in _TASKS for name, sets in _FIRST],
-    *[(name, sets, (0,), POINTS[:4], None) for name, sets in _SCALE],
-    *[(name, sets, (1, 2), POINTS[:4], None) for name, sets in _FIRST],
+    *[(name, sets, (0,), POINTS[:3], (task,)) for task in _TASKS for name, sets in _FIRST],
+    *[(name, sets, (1, 2), POINTS[:3], None) for name, sets in _FIRST],
     *[(name, sets, SEEDS, POINTS, None) for name, sets in _FIRST],
-    ("dt", (), SEEDS, POINTS, None),
+    ("dt", (), SEEDS, POINTS[:3], None),
 ]
 
 
@@ -442,8 +443,10 @@ def render_page(records: list[dict]) -> str:
         "on padded states (`vqcd`, `method.alignment=pad`, `method.strategy=finetune`); "
         "`diffuser-qsa` = the diffuser learner in QSA's space "
         "(`vqcd`, `method.strategy=finetune`); `vqcd-task0` = vqcd's masked planner "
-        "of its first task; `dt` = l2m's Decision Transformer (first-task backbone). "
-        "Brackets: `--set` overrides.",
+        "of its first task; `dt` = l2m's Decision Transformer on its first-task backbone, "
+        "`dt [strategy.backbone=pretrained]` on a backbone pre-trained on d4rl-m's random and "
+        "expert levels (`corl-bench pretrain --method l2m --on d4rl-disjoint-levels`), frozen, "
+        "the task learned by its modulator. Brackets: `--set` overrides.",
         "",
     ]
     live = [r for r in records if current(r)]
