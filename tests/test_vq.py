@@ -266,3 +266,22 @@ def test_vq_loss_weights_the_codebook_term_by_one_and_the_encoder_commitment_by_
     expected = torch.zeros_like(vq.codebook)
     expected.index_add_(0, codes.reshape(-1), (-2 * difference / difference.numel()).reshape(-1, 2))
     assert torch.allclose(codebook_grad, expected)
+
+
+def test_nearest_codes_are_the_same_in_blocks_as_in_one_product(monkeypatch):
+    """``nearest`` bounds its distance matrix by working NEAREST_ROWS chunks at a time (a task's
+    whole dataset encoded at once held GB of distances): the codes must not depend on it, at
+    the block edges included, and each must be the brute-force nearest row."""
+    import corl_bench.methods.vq as vq
+
+    quantizer = VectorQuantizer(num_codes=16, latent_count=5, latent_dim=2)
+    with torch.no_grad():
+        quantizer.codebook.normal_(generator=torch.Generator().manual_seed(0))
+    z = torch.randn(203, 10, generator=torch.Generator().manual_seed(1))
+    whole = quantizer.nearest(z)  # 1015 chunks: one block
+    monkeypatch.setattr(vq, "NEAREST_ROWS", 7)  # 145 blocks, the last one short
+    assert torch.equal(quantizer.nearest(z), whole)
+    chunks = z.reshape(-1, 2)
+    brute = torch.cdist(chunks, quantizer.codebook.detach()).argmin(1).reshape(203, 5)
+    assert torch.equal(whole, brute)
+    assert quantizer.nearest(z[:0]).shape == (0, 5)

@@ -86,6 +86,9 @@ def _uniform_(tensor: torch.Tensor, bound: float, generator: torch.Generator | N
         tensor.uniform_(-bound, bound, generator=generator)
 
 
+NEAREST_ROWS = 1 << 15  # chunks per distance block in ``nearest`` (64 MB at 512 codes)
+
+
 class VectorQuantizer(nn.Module):
     """Quantizes ``(..., latent_count * latent_dim)`` vectors chunk-wise against one codebook."""
 
@@ -126,15 +129,21 @@ class VectorQuantizer(nn.Module):
         return z.reshape(-1, self.latent_dim)
 
     def nearest(self, z_e: torch.Tensor) -> torch.Tensor:
-        """Codes ``(..., latent_count)`` of the nearest codebook row for every chunk of ``z_e``."""
-        flat = self._chunks(z_e)
+        """Codes ``(..., latent_count)`` of the nearest codebook row for every chunk of ``z_e``.
+
+        argmin_c ||x - c||^2 = argmin_c (||c||^2 - 2 x.c): the chunk's own norm is the same for
+        every code, so it is left out, and the rest is one fused product (``addmm``). The
+        (chunks x codes) matrix is built ``NEAREST_ROWS`` chunks at a time: a whole task's
+        states at once (QSA's latent statistics, 200k states x 10 chunks x 512 codes) would
+        otherwise hold several GB. A training batch is one block."""
+        flat = self._chunks(z_e).detach()
         codebook = self.codebook.detach()
-        distances = (
-            flat.detach().pow(2).sum(1, keepdim=True)
-            - 2.0 * flat.detach() @ codebook.t()
-            + codebook.pow(2).sum(1)[None, :]
-        )
-        codes = distances.argmin(dim=1)
+        squared = codebook.pow(2).sum(1)[None, :]
+        blocks = [
+            torch.addmm(squared, block, codebook.t(), alpha=-2.0).argmin(1)
+            for block in flat.split(NEAREST_ROWS)
+        ]
+        codes = torch.cat(blocks) if blocks else flat.new_zeros(0, dtype=torch.long)
         return codes.reshape(*z_e.shape[:-1], self.latent_count)
 
     def lookup(self, codes: torch.Tensor) -> torch.Tensor:
