@@ -220,6 +220,26 @@ def test_page_notes_disagreeing_runs_and_unfinished_jobs(smoke, tmp_path):
     assert "No claims file" in text
 
 
+def test_page_names_the_grid_cells_no_run_made(smoke, tmp_path):
+    """Two experiments whose methods x seeds grid has a hole (separate seed1 never planned):
+    the stamp's command line names the whole grid, so the hole is said beside it, and the
+    cost section does not claim the grid is complete."""
+    first, second = tmp_path / "a", tmp_path / "b"
+    shutil.copytree(smoke, first)
+    shutil.copytree(smoke, second)
+    shutil.rmtree(second / "cw3" / "separate")
+    os.rename(second / "cw3" / "finetune" / "seed0", second / "cw3" / "finetune" / "seed1")
+    summary = json.loads((second / "experiment.json").read_text())
+    write_json(second / "experiment.json", {**summary, "methods": ["finetune"], "seeds": [1]})
+    page = tmp_path / "page.md"
+    write_page([first, second], page, claims=None, reps=50)
+    text = page.read_text()
+    assert "3 finished jobs of `corl-bench run --methods finetune,separate" in text
+    assert "--seeds 0,1`; not run: separate seed1 |" in text
+    assert "Every planned job finished." not in text
+    assert "no run planned separate seed1" in text
+
+
 def _estimates(**values):
     return {m: tuple(float(x) for x in v) for m, v in values.items()}
 

@@ -202,6 +202,15 @@ def _run_command(records, sequence: str, preset: str) -> str:
     return " ".join(parts)
 
 
+def not_run(records) -> list[str]:
+    """The (method, seed) cells of the runs' method x seed grid that no record fills, e.g.
+    ``["l2m seed2"]``: the jobs the page's command line names but no run finished."""
+    methods = sorted({r.method for r in records})
+    seeds = sorted({r.seed for r in records})
+    have = {(r.method, r.seed) for r in records}
+    return [f"{m} seed{s}" for m in methods for s in seeds if (m, s) not in have]
+
+
 def _stamp(records, sequence: str, command: str, notes: list[str]) -> list[str]:
     envs = [_env(r) for r in records]
     preset = _agreed(
@@ -214,7 +223,11 @@ def _stamp(records, sequence: str, command: str, notes: list[str]) -> list[str]:
             "Command",
             f"`{command}` (from the repository root; regenerates this page and its figures)",
         ),
-        ("Runs", f"{len(records)} finished jobs of `{_run_command(records, sequence, preset)}`"),
+        (
+            "Runs",
+            f"{len(records)} finished jobs of `{_run_command(records, sequence, preset)}`"
+            + (f"; not run: {', '.join(absent)}" if (absent := not_run(records)) else ""),
+        ),
         ("Commit", commit),
         ("Machine", machine),
         ("Date", _date([e.get("recorded_utc") for e in envs])),
@@ -335,7 +348,9 @@ def _duration(seconds: float) -> str:
     return f"{seconds:,.0f} s ({seconds / 3600:.2f} h)"
 
 
-def _cost_section(experiments: list[Path], sequence: str, jobs: int) -> list[str]:
+def _cost_section(
+    experiments: list[Path], sequence: str, jobs: int, absent: list[str] | None = None
+) -> list[str]:
     from corl_bench.report.document import Table, markdown_table
     from corl_bench.report.grid import grid_cost
 
@@ -374,6 +389,12 @@ def _cost_section(experiments: list[Path], sequence: str, jobs: int) -> list[str
     if cost.missing:
         lines += [
             f"Not finished ({len(cost.missing)}), not in any table: {', '.join(cost.missing)}.",
+            "",
+        ]
+    elif absent:
+        lines += [
+            "Every job the runs planned finished; no run planned "
+            f"{', '.join(absent)} (the grid's empty cells).",
             "",
         ]
     else:
@@ -505,7 +526,7 @@ def write_page(
     lines += ["## Figures", ""]
     for caption, path in figures:
         lines += [f"![{caption}]({path.relative_to(page.parent).as_posix()})", ""]
-    lines += _cost_section(experiments, chosen, jobs)
+    lines += _cost_section(experiments, chosen, jobs, not_run(records))
 
     finished = {p for e in experiments for p in find_runs(e)}
     for experiment in experiments:
