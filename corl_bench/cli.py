@@ -204,6 +204,15 @@ def _build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="tune at a matched parameter count (as run --param-budget)",
     )
+    tune.add_argument(
+        "--set",
+        dest="assignments",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting every trial runs with, recorded with the budget (e.g. a per-trial "
+        "run.steps_per_task); a key of the search space cannot be fixed",
+    )
     tune.add_argument("--export", action="store_true", help="write the best values into the card")
     tune.add_argument("--no-progress", action="store_true")
 
@@ -599,6 +608,7 @@ def _cmd_tune(args) -> int:
             progress=_progress(args),
             workers=args.workers,
             param_budget=args.param_budget,
+            fixed=args.assignments,
         )
     else:
         study, where = tune(
@@ -612,6 +622,7 @@ def _cmd_tune(args) -> int:
             args.tuning_seeds,
             args.forgetting_penalty,
             progress=_progress(args),
+            fixed=args.assignments,
             workers=args.workers,
             param_budget=args.param_budget,
         )

@@ -277,6 +277,16 @@ def tune(
         )
     if trials < 1:
         raise UsageError(f"--trials must be at least 1, got {trials}")
+    clash = sorted({a.split("=", 1)[0].strip() for a in fixed or []} & set(card["search_space"]))
+    if clash:
+        raise UsageError(
+            f"--set {clash[0]}: is a key of {method}'s search space; the study chooses it"
+        )
+    if fixed:  # a bad --set stops here, not as a failed trial
+        from corl_bench.config import resolve_config
+        from corl_bench.sequences import get_sequence
+
+        resolve_config(method, get_sequence(sequence_name), preset, list(fixed))
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
     if workers > 1 and storage is not None and storage.startswith("sqlite"):
@@ -370,9 +380,11 @@ def tune_all(
     methods: list[str] | None = None,
     record_dir: Path | None = None,
     param_budget: int | None = None,
+    fixed: list[str] | None = None,
 ):
-    """Tune every continual method with a search space on one budget (trials, preset, seeds),
-    and record that budget and each method's study in
+    """Tune every continual method with a search space on one budget (trials, preset, seeds,
+    and the ``fixed`` ``--set`` assignments every trial runs with, e.g. a per-trial
+    ``run.steps_per_task``), and record that budget and each method's study in
     ``all-baselines-<seq>-<preset>-s<seed>.json``."""
     from corl_bench.results import write_json
 
@@ -388,6 +400,7 @@ def tune_all(
             "forgetting_penalty": forgetting_penalty,
             "workers": workers,
             "param_budget": param_budget,
+            "fixed": list(fixed or []),
             "date": _dt.date.today().isoformat(),
             "corl_bench": __version__,
             "studies": {},
@@ -409,6 +422,7 @@ def tune_all(
             tuning_seeds,
             forgetting_penalty,
             progress,
+            fixed=fixed,
             workers=workers,
             param_budget=param_budget,
         )
@@ -447,6 +461,7 @@ def export_tuned(
             "tuning_seeds": budget.get("tuning_seeds"),
             "workers": budget.get("workers", 1),
             "param_budget": budget.get("param_budget"),
+            "fixed": budget.get("fixed") or [],
             "date": _dt.date.today().isoformat(),
             "corl_bench": __version__,
         }

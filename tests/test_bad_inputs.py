@@ -468,3 +468,24 @@ def test_a_tuning_study_resumed_with_other_options_is_refused(tmp_path, monkeypa
         len(lines) == 1 and "study 's'" in lines[0] and "preset 'smoke' (now 'quick')" in lines[0]
     ), lines
     assert journal.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    "assignment, expected",
+    [
+        ("learner.lr=1e-3", "--set learner.lr: is a key of finetune's search space"),
+        ("learner.nosuchkey=1", "learner.nosuchkey"),
+    ],
+)
+def test_a_tuning_budget_setting_that_cannot_hold_is_one_line_exit_2(
+    assignment, expected, tmp_path, monkeypatch, capfd
+):
+    """``tune --set`` fixes a setting for every trial (the per-trial budget): one that the
+    study itself tunes, or one the card does not have, stops before any trial or journal."""
+    monkeypatch.chdir(tmp_path)
+    capfd.readouterr()
+    argv = ["tune", "--method", "finetune", "--seq", "cw3", "--trials", "1", "--set", assignment]
+    assert main([*argv, "--no-progress"]) == 2
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0], lines
+    assert not (tmp_path / "results").exists()

@@ -185,15 +185,16 @@ def test_all_baselines_records_one_budget(tmp_path, monkeypatch, cw3_smoke_data)
         methods=["finetune", "l2-bc"],
         record_dir=tmp_path / "record",
         param_budget=20_000,
+        fixed=["run.eval_episodes=1"],  # the per-trial budget, the same for every method
     )
     record = json.loads(path.read_text())
-    assert record["param_budget"] == 20_000
+    assert record["param_budget"] == 20_000 and record["fixed"] == ["run.eval_episodes=1"]
     trial_config = next(
         (tmp_path / "results" / "tuning").glob("finetune-*/trial0/cw3/finetune/seed*/config.yaml")
     )
-    assert (
-        yaml.safe_load(trial_config.read_text())["provenance"]["param_budget"]["target"] == 20_000
-    )
+    trial = yaml.safe_load(trial_config.read_text())
+    assert trial["provenance"]["param_budget"]["target"] == 20_000
+    assert trial["run"]["eval_episodes"] == 1
     assert path.name == "all-baselines-cw3-smoke-s0.json"
     assert record["trials"] == 1 and record["preset"] == "smoke" and record["tuning_seeds"]
     assert set(record["studies"]) == {"finetune", "l2-bc"}
@@ -202,6 +203,7 @@ def test_all_baselines_records_one_budget(tmp_path, monkeypatch, cw3_smoke_data)
         assert (
             study.user_attrs["budget"]["trials"] == 1
             and study.user_attrs["budget"]["preset"] == "smoke"
+            and study.user_attrs["budget"]["fixed"] == ["run.eval_episodes=1"]
         )
 
 
@@ -210,6 +212,10 @@ def test_tune_input_errors():
         tune("finetune", "cw3", 2, storage="sqlite:///x.db", workers=2)
     with pytest.raises(UsageError, match="--workers must be at least 1"):
         tune("finetune", "cw3", 2, workers=0)
+    with pytest.raises(UsageError, match="learner.lr: is a key of finetune's search space"):
+        tune("finetune", "cw3", 2, fixed=["learner.lr=1e-3"])
+    with pytest.raises(UsageError, match="learner.nosuchkey"):
+        tune("finetune", "cw3", 2, fixed=["learner.nosuchkey=1"])
 
 
 def test_trial_directories_belong_to_the_study_on_its_storage(
