@@ -28,6 +28,27 @@ class RowStreams:
         self.groups = [(generator, int(rows)) for generator, rows in groups]
         self.rows = sum(rows for _, rows in self.groups)
 
+    def expanded(self, factor: int) -> RowStreams:
+        """The streams of the same batch with every row repeated ``factor`` times in place
+        (``repeat_interleave``, e.g. a learner's candidate actions per state): each group then
+        has ``factor`` times its rows, still consecutive, drawn from its own generator as a
+        task-by-task call that expanded its rows the same way draws them."""
+        return RowStreams([(generator, rows * int(factor)) for generator, rows in self.groups])
+
+    def multinomial(self, probabilities: torch.Tensor, samples: int) -> torch.Tensor:
+        """``torch.multinomial`` without replacement, each group's rows on its own generator."""
+        if probabilities.shape[0] != self.rows:
+            raise ValueError(
+                f"RowStreams serves batches of {self.rows} rows, not {probabilities.shape[0]}"
+            )
+        parts = probabilities.split([rows for _, rows in self.groups])
+        return torch.cat(
+            [
+                torch.multinomial(part, samples, replacement=False, generator=generator)
+                for part, (generator, _) in zip(parts, self.groups)
+            ]
+        )
+
     def randn(self, shape, device=None, dtype=None) -> torch.Tensor:
         shape = tuple(shape)
         if not shape or shape[0] != self.rows:

@@ -37,6 +37,14 @@ def test_row_streams_draw_what_each_generator_draws_for_its_rows_alone():
         assert torch.equal(second[rows], torch.randn((part, 4, 3), generator=alone))
     with pytest.raises(ValueError, match="5 rows"):
         streams.randn((10, 4, 3))  # e.g. the guidance halves: never drawn from a stream
+    # rows repeated in place (cugro's candidate actions per state): each group's block grows
+    expanded = RowStreams(
+        [(torch.Generator().manual_seed(1), 2), (torch.Generator().manual_seed(2), 3)]
+    ).expanded(4)
+    draws = expanded.randn((20, 3))
+    for seed, rows in [(1, slice(0, 8)), (2, slice(8, 20))]:
+        alone = torch.Generator().manual_seed(seed)
+        assert torch.equal(draws[rows], torch.randn((rows.stop - rows.start, 3), generator=alone))
 
 
 @pytest.mark.parametrize(
@@ -72,7 +80,7 @@ def test_act_tasks_gives_each_task_the_actions_of_its_own_call(cw3):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("name", ["ewc", "vqcd"])
+@pytest.mark.parametrize("name", ["ewc", "vqcd", "cugro"])
 def test_an_evaluation_together_scores_as_one_task_after_the_other(cw3, name):
     sequence = _short(cw3)
     method = _method(name, sequence)

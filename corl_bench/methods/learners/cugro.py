@@ -30,6 +30,7 @@ from torch import nn
 from corl_bench.methods.generators import DiffusionGenerator
 from corl_bench.methods.learners.base import Learner
 from corl_bench.methods.registry import register_learner
+from corl_bench.seeding import RowStreams
 
 DEFAULTS: dict = {
     "behavior": {},  # DiffusionGenerator settings (the card gives CuGRO's)
@@ -82,7 +83,10 @@ def select_among(
     kth = logits.topk(select, dim=1).values[:, -1:]
     logits = torch.minimum(logits, kth + logit_cap)
     probabilities = torch.softmax(logits, dim=1)
-    index = torch.multinomial(probabilities, select, replacement=False, generator=generator)
+    if isinstance(generator, RowStreams):
+        index = generator.multinomial(probabilities, select)
+    else:
+        index = torch.multinomial(probabilities, select, replacement=False, generator=generator)
     chosen = candidates.gather(1, index[..., None].expand(-1, -1, candidates.shape[-1]))
     return chosen.mean(dim=1)
 
@@ -168,7 +172,10 @@ class CuGROAgent(Learner):
             )
         count = observations.shape[0]
         states = observations.repeat_interleave(self.candidates, dim=0)
-        actions = self.sample_actions(states, generator)
+        per_candidate = (  # several tasks in one call: each row on its task's stream
+            generator.expanded(self.candidates) if isinstance(generator, RowStreams) else generator
+        )
+        actions = self.sample_actions(states, per_candidate)
         values = self.critic(states, actions, task.repeat_interleave(self.candidates)).view(
             count, self.candidates
         )
