@@ -280,8 +280,17 @@ def test_nearest_codes_are_the_same_in_blocks_as_in_one_product(monkeypatch):
     z = torch.randn(203, 10, generator=torch.Generator().manual_seed(1))
     whole = quantizer.nearest(z)  # 1015 chunks: one block
     monkeypatch.setattr(vq, "NEAREST_ROWS", 7)  # 145 blocks, the last one short
-    assert torch.equal(quantizer.nearest(z), whole)
+    blocked = quantizer.nearest(z)
     chunks = z.reshape(-1, 2)
-    brute = torch.cdist(chunks, quantizer.codebook.detach()).argmin(1).reshape(203, 5)
-    assert torch.equal(whole, brute)
+    distances = torch.cdist(chunks, quantizer.codebook.detach())  # (1015, 16), brute force
+    nearest = distances.min(1).values
+
+    def chosen(codes):  # the distance of each chunk to the code picked for it
+        return distances.gather(1, codes.reshape(-1, 1)).squeeze(1)
+
+    # compared by distance, not by index: on another CPU's rounding a near-tie may pick the
+    # other of two equidistant codes, never a farther one
+    torch.testing.assert_close(chosen(whole), nearest, rtol=0, atol=1e-5)
+    torch.testing.assert_close(chosen(blocked), nearest, rtol=0, atol=1e-5)
+    assert (blocked == whole).float().mean() > 0.99  # the same codes but for such ties
     assert quantizer.nearest(z[:0]).shape == (0, 5)
