@@ -388,6 +388,60 @@ def test_the_unet_with_every_speed_up_computes_what_it_computes_without_them():
         torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-4)
 
 
+def _sample_counting_matrices(diffusion, unet, reuse: bool, monkeypatch):
+    """One DDIM and one ancestral sampling call; how many conv weight matrices they built."""
+    from corl_bench.methods.diffusion.temporal import Conv1d
+
+    built = []
+    original = Conv1d._matrix
+    monkeypatch.setattr(
+        Conv1d, "_matrix", lambda self, taps: built.append(1) or original(self, taps)
+    )
+    monkeypatch.setattr(Conv1d, "reuse_weights", reuse)
+    first = torch.rand(3, OBS, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    returns = torch.full((3, 1), 0.9)
+    samples = [
+        diffusion.ddim_sample(first, returns, 4, 1.2, generator=torch.Generator().manual_seed(1)),
+        diffusion.p_sample_loop(first, returns, 1.2, generator=torch.Generator().manual_seed(2)),
+    ]
+    return samples, len(built)
+
+
+def test_a_sampling_call_builds_each_conv_matrix_once_and_samples_the_same(monkeypatch):
+    """Inside a sampling call (fixed_weights) each Conv1d builds its weight matrix (a strided
+    copy where taps are trimmed) once, not at every U-Net call: bit-identical samples, and K/s
+    + K times fewer matrices built."""
+    learner = _learner()
+    _perturb(learner.unet)
+    convs = sum(1 for m in learner.unet.modules() if type(m).__name__ == "Conv1d")
+    reused, built_once = _sample_counting_matrices(
+        learner.diffusion, learner.unet, True, monkeypatch
+    )
+    plain, built_each = _sample_counting_matrices(
+        learner.diffusion, learner.unet, False, monkeypatch
+    )
+    for got, want in zip(reused, plain):
+        assert torch.equal(got, want)
+    calls = K // 4 + K  # U-Net calls: DDIM at stride 4, the ancestral chain
+    assert built_once == 2 * convs  # once per conv and sampling call
+    assert built_each == calls * convs
+
+
+def test_weights_changed_between_two_sampling_calls_are_read_anew(monkeypatch):
+    """The matrices live for one sampling call: after a training step (here an in-place
+    change), the next call samples with the new weights."""
+    learner = _learner()
+    _perturb(learner.unet)
+    _sample_counting_matrices(learner.diffusion, learner.unet, True, monkeypatch)
+    with torch.no_grad():
+        for parameter in learner.unet.parameters():
+            parameter.mul_(0.5)
+    reused, _ = _sample_counting_matrices(learner.diffusion, learner.unet, True, monkeypatch)
+    plain, _ = _sample_counting_matrices(learner.diffusion, learner.unet, False, monkeypatch)
+    for got, want in zip(reused, plain):
+        assert torch.equal(got, want)
+
+
 class _Constant(torch.nn.Module):
     """An unconditioned 'network' whose output is the constant ``value`` everywhere (``late``
     from step ``switch`` down, when given)."""

@@ -5,9 +5,10 @@ each call is timed in CPU time of the calling thread (``time.thread_time``; torc
 one thread here), which leaves out the time the thread waits for a core: on a shared
 machine the ratio of the medians means something where wall times do not. Pairs:
 
-- ``unet``: the quick learner's update (batch 32) and action generation (5 envs, 10 DDIM
-  steps) with the U-Net's short-input taps trimmed and the blocks' embedding projections
-  batched, against both off (``Conv1d.trim_taps``, ``TemporalUnet.batch_embeddings``); with
+- ``unet``: the quick learner's update (batch 32) and action generation (``--envs``, 5 by
+  default; 10 DDIM steps) with the U-Net's short-input taps trimmed, the weight matrices
+  built once per sampling call and the blocks' embedding projections batched, against all
+  off (``Conv1d.trim_taps``, ``Conv1d.reuse_weights``, ``TemporalUnet.batch_embeddings``); with
   the roofline fraction of each (the dense convolution's FLOPs over this core's 512 x 512
   fp32 matmul rate, as ``benchmarks/roofline.py``).
 - ``masks``: the quick update unmasked, under SWA's masks as vqcd runs them, and with the
@@ -19,6 +20,7 @@ machine the ratio of the medians means something where wall times do not. Pairs:
   per env step; CPU seconds per env step (the simulator's included).
 
     python benchmarks/scripts/speed_ab.py unet|masks|eval [--rounds 8] [--ema-every-update]
+        [--envs N]
 """
 
 from __future__ import annotations
@@ -52,19 +54,19 @@ def _interleaved(calls: dict, rounds: int) -> dict[str, float]:
 def _unet_speedups(on: bool):
     from corl_bench.methods.diffusion.temporal import Conv1d, TemporalUnet
 
-    saved = Conv1d.trim_taps, TemporalUnet.batch_embeddings
-    Conv1d.trim_taps = TemporalUnet.batch_embeddings = on
+    saved = Conv1d.trim_taps, Conv1d.reuse_weights, TemporalUnet.batch_embeddings
+    Conv1d.trim_taps = Conv1d.reuse_weights = TemporalUnet.batch_embeddings = on
     try:
         yield
     finally:
-        Conv1d.trim_taps, TemporalUnet.batch_embeddings = saved
+        Conv1d.trim_taps, Conv1d.reuse_weights, TemporalUnet.batch_embeddings = saved
 
 
-def unet(rounds: int) -> None:
+def unet(rounds: int, envs: int = 5) -> None:
     calls, work = {}, {}
     for part in ("update", "act"):
         with _unet_speedups(False):  # the FLOPs of the dense computation, the same for both
-            call = roofline.diffuser_call(roofline.diffuser_learner("quick"), part, envs=5)
+            call = roofline.diffuser_call(roofline.diffuser_learner("quick"), part, envs=envs)
             call()
             work[part] = roofline.flops(call)
         for on in (False, True):
@@ -148,12 +150,15 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--ema-every-update", action="store_true", help="masks: ema_start 0, ema_every 1"
     )
+    parser.add_argument("--envs", type=int, default=5, help="unet: envs of the action generation")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.pair == "masks":
         masks(args.rounds, args.ema_every_update)
+    elif args.pair == "unet":
+        unet(args.rounds, args.envs)
     else:
-        {"unet": unet, "eval": evaluation}[args.pair](args.rounds)
+        evaluation(args.rounds)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,8 @@ import math
 import torch
 from torch import nn
 
+from corl_bench.methods.diffusion.temporal import fixed_weights
+
 
 def _clip_bound(clip: bool | float | str | None) -> float:
     """``clip_denoised`` as a bound: False/None/0 = no clipping, True = 1, a number = itself.
@@ -344,6 +346,7 @@ class GaussianDiffusion(nn.Module):
 
     # sampling --------------------------------------------------------------------------
     @torch.no_grad()
+    @fixed_weights()
     def ddim_sample(
         self,
         first_state: torch.Tensor,
@@ -391,6 +394,7 @@ class GaussianDiffusion(nn.Module):
         return x
 
     @torch.no_grad()
+    @fixed_weights()
     def p_sample_loop(
         self,
         first_state: torch.Tensor,

@@ -14,13 +14,35 @@ write it.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 GROUPS = 8  # GroupNorm groups, as in Janner's / Ajay's Conv1dBlock
+
+_fixed = threading.local()  # the weight matrices of the innermost ``fixed_weights()``
+
+
+@contextlib.contextmanager
+def fixed_weights():
+    """Within it, each ``Conv1d`` builds its weight matrix once and reuses it at every call.
+
+    A sampler calls the same U-Net 10 to K times with weights that do not change; a trimmed
+    kernel's matrix (``Conv1d.trim_taps``) is a strided copy of the weight, which at the
+    widest level costs more than the product it feeds when few rows are sampled. Only under
+    ``torch.no_grad`` (a training forward builds it afresh); the matrices are dropped on
+    exit, so a weight changed between two sampling calls is always read anew.
+    """
+    previous = getattr(_fixed, "matrices", None)
+    _fixed.matrices = {}
+    try:
+        yield
+    finally:
+        _fixed.matrices = previous
 
 
 class SinusoidalPosEmb(nn.Module):
@@ -54,9 +76,13 @@ class Conv1d(nn.Conv1d):
     with its outer taps (k = 5 on the U-Net's 2-step widest level: taps 0 and 4 never see a
     value), so those taps are left out of the product, with the padding trimmed to match: the
     same sum without its zero terms, 3/5 of the work at length 2.
+
+    Sampling (``reuse_weights``): inside ``fixed_weights()`` the weight matrix, a strided copy
+    when taps are trimmed, is built once per sampling call instead of once per U-Net call.
     """
 
     trim_taps = True
+    reuse_weights = True  # inside ``fixed_weights()``
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if (
@@ -68,24 +94,41 @@ class Conv1d(nn.Conv1d):
         ):
             return super().forward(x)
         kernel, stride, pad = self.kernel_size[0], self.stride[0], self.padding[0]
-        weight, left, right = self.weight, pad, pad
+        taps, left, right = slice(None), pad, pad
         if self.trim_taps and stride == 1 and pad >= x.shape[2]:
             low, high = (
                 max(0, pad - x.shape[2] + 1),
                 min(kernel, pad + x.shape[2]),
             )  # taps [low, high) reach x
-            weight, left, right = weight[:, :, low:high], pad - low, pad - (kernel - high)
+            taps, left, right = slice(low, high), pad - low, pad - (kernel - high)
             kernel = high - low
         padded = F.pad(x, (left, right)) if left or right else x
         columns = padded.unfold(2, kernel, stride)  # (B, C, L_out, k)
         batch, channels, length, _ = columns.shape
         columns = columns.permute(0, 2, 1, 3).reshape(batch * length, channels * kernel)
-        weight = weight.reshape(self.out_channels, channels * kernel)
+        matrices = getattr(_fixed, "matrices", None)
+        if (
+            matrices is not None
+            and self.reuse_weights
+            and not torch.is_grad_enabled()
+            and not torch.compiler.is_compiling()
+        ):
+            key = (id(self), kernel, left)
+            if key not in matrices:
+                matrices[key] = self._matrix(taps)
+            weight = matrices[key]
+        else:
+            weight = self._matrix(taps)
         if self.bias is not None:
             out = torch.addmm(self.bias, columns, weight.t())
         else:
             out = columns @ weight.t()
         return out.reshape(batch, length, self.out_channels).transpose(1, 2)
+
+    def _matrix(self, taps: slice) -> torch.Tensor:
+        """The kernel's ``taps`` as a (C_out, C_in * k') matrix: a view of the whole kernel,
+        a strided copy of a trimmed one."""
+        return self.weight[:, :, taps].reshape(self.out_channels, -1)
 
 
 class Conv1dBlock(nn.Module):
