@@ -290,6 +290,15 @@ def test_claims_verdicts_on_hand_made_intervals():
     assert judge(at_most, _estimates(a=(0.1, 0.05, 0.2))) == DOES_NOT_HOLD
     assert judge(at_most, _estimates(a=(0.0, -0.1, 0.1))) == CANNOT_TELL
     assert judge(at_most, {}) == NOT_RUN
+    # one seed: the bootstrap CI is a point, so no verdict is drawn from it
+    one_seed = _estimates(a=(0.6, 0.6, 0.6, 1), b=(0.3, 0.2, 0.4, 3))
+    assert judge(better, one_seed) == CANNOT_TELL
+    assert judge(better, _estimates(a=(0.6, 0.6, 0.6, 2), b=(0.3, 0.2, 0.4, 3))) == HOLDS
+    assert judge(at_most, _estimates(a=(0.0, 0.0, 0.0, 1))) == CANNOT_TELL
+    assert (
+        claims_module.ours_cell(better, one_seed)
+        == "a: 0.600 [0.600, 0.600] (1 seed); b: 0.300 [0.200, 0.400]"
+    )
 
 
 def test_claims_table_from_hand_made_score_tables(tmp_path):
@@ -411,10 +420,13 @@ def test_export_refuses_checkpoints_and_oversize_trees(smoke, tmp_path, capsys):
     with pytest.raises(UsageError, match="inside the experiment"):
         export_runs([smoke], smoke / "runs")
     copied = export_runs([smoke], dest, max_bytes=size + 10_000)
-    with pytest.raises(
-        UsageError, match="already under"
-    ):  # the copy exported onto itself would be lost
-        export_runs(copied, dest)
+    # the copy given again (its original folder gone) is kept as it is, beside a new run
+    before = _tree(copied[0])
+    second = tmp_path / "second"
+    shutil.copytree(smoke, second)
+    assert export_runs([copied[0], second], dest) == [copied[0], dest / "second"]
+    assert _tree(copied[0]) == before
+    assert _tree(dest / "second").keys() == before.keys()
     assert (copied[0] / "cw3" / "finetune" / "seed0" / "matrix.csv").exists()
     assert _tree(copied[0]).keys() == {
         k for k in _tree(smoke) if Path(k).name in (*TEXT_RECORDS, "experiment.json")
@@ -528,8 +540,9 @@ def test_report_interval_frame_is_what_the_claims_read(tmp_path):
                 "average_performance_iqm": 0.5,
                 "average_performance_low": 0.4,
                 "average_performance_high": 0.6,
+                "seeds": 3,
             }
         ]
     )
-    assert claims_module.estimates_of(frame, "cw3", "forgetting") == {"a": (0.1, 0.0, 0.2)}
+    assert claims_module.estimates_of(frame, "cw3", "forgetting") == {"a": (0.1, 0.0, 0.2, 3)}
     assert claims_module.estimates_of(frame, "cw10", "forgetting") == {}

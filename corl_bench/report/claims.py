@@ -16,7 +16,10 @@ paper's numbers and where they come from, and a kind:
 Ours are each method's IQM with its 95% stratified-bootstrap CI over seeds x tasks (the
 page's IQM table: :func:`corl_bench.report.aggregate.build_intervals`), multiplied by the
 claim's ``scale`` to read in the paper's unit. A claim one of whose methods has no run on
-the sequence is **not run**: never an estimate. The verdict compares our methods with each
+the sequence is **not run**: never an estimate. A method run on fewer than
+:data:`MIN_SEEDS` seeds gives **cannot tell**: with one run per task the bootstrap resamples
+nothing, so its "CI" is a point, and a verdict drawn from it would be one seed's noise
+stated as certainty. The verdict compares our methods with each
 other; the paper's numbers are shown beside them, never judged against ours (other data,
 other budget).
 """
@@ -37,6 +40,7 @@ HOLDS, DOES_NOT_HOLD, CANNOT_TELL, NOT_RUN = "holds", "does not hold", "cannot t
 KINDS = ("better", "at_most")
 METRICS = tuple(dict.fromkeys(metric for _, metric, kind in INTERVAL_COLUMNS if kind == "last"))
 LOWER_IS_BETTER = ("forgetting",)
+MIN_SEEDS = 2  # the fewest seeds whose bootstrap CI is an interval
 
 
 @dataclass
@@ -105,7 +109,11 @@ def load_claims(path: Path) -> list[Claim]:
     return [_claim(entry, f"{path} claim {k + 1}") for k, entry in enumerate(data["claims"])]
 
 
-Estimate = tuple[float, float, float]  # (point, low, high)
+Estimate = tuple  # (point, low, high) or (point, low, high, seeds)
+
+
+def _seeds(estimate: Estimate) -> int | None:
+    return int(estimate[3]) if len(estimate) > 3 else None
 
 
 def judge(claim: Claim, estimates: dict[str, Estimate]) -> str:
@@ -113,8 +121,10 @@ def judge(claim: Claim, estimates: dict[str, Estimate]) -> str:
     docstring); a method absent from ``estimates`` has no run."""
     if any(m not in estimates for m in claim.methods):
         return NOT_RUN
-    values = [estimates[m] for m in claim.methods]
+    values = [estimates[m][:3] for m in claim.methods]
     if not all(np.isfinite(v).all() for v in values):
+        return CANNOT_TELL
+    if any((_seeds(estimates[m]) or MIN_SEEDS) < MIN_SEEDS for m in claim.methods):
         return CANNOT_TELL
     if claim.kind == "at_most":
         _, low, high = values[0]
@@ -133,7 +143,7 @@ def judge(claim: Claim, estimates: dict[str, Estimate]) -> str:
 
 
 def estimates_of(intervals: pd.DataFrame, sequence: str, metric: str) -> dict[str, Estimate]:
-    """method -> (IQM, low, high) of ``metric`` (last matrix) on ``sequence``, from
+    """method -> (IQM, low, high, seeds) of ``metric`` (last matrix) on ``sequence``, from
     :func:`corl_bench.report.aggregate.build_intervals`."""
     key = column_key(metric, "last")
     part = intervals[intervals["sequence"] == sequence] if len(intervals) else intervals
@@ -142,6 +152,7 @@ def estimates_of(intervals: pd.DataFrame, sequence: str, metric: str) -> dict[st
             float(row[f"{key}_iqm"]),
             float(row[f"{key}_low"]),
             float(row[f"{key}_high"]),
+            int(row["seeds"]),
         )
         for _, row in part.iterrows()
     }
@@ -161,9 +172,16 @@ def ours_cell(claim: Claim, estimates: dict[str, Estimate]) -> str:
         elif not np.isfinite(estimates[method][0]):
             parts.append(f"{method}: n/a")
         else:
-            point, low, high = estimates[method]
+            point, low, high = estimates[method][:3]
+            seeds = _seeds(estimates[method])
+            few = (
+                f" ({seeds} seed{'s' if seeds != 1 else ''})"
+                if (seeds or MIN_SEEDS) < MIN_SEEDS
+                else ""
+            )
             parts.append(
-                f"{method}: {_number(point, claim)} [{_number(low, claim)}, {_number(high, claim)}]"
+                f"{method}: {_number(point, claim)} [{_number(low, claim)}, "
+                f"{_number(high, claim)}]{few}"
             )
     return "; ".join(parts)
 

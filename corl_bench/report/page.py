@@ -46,7 +46,8 @@ DATA_NOTE = (
     "gymnasium's MuJoCo v5 environments, not the original D4RL / Ant-dir files) at a CPU "
     "budget, so the comparison with the paper is qualitative: each verdict compares our "
     "methods with each other through their 95% CIs (holds, does not hold, or cannot tell when "
-    "the CIs overlap); the paper's numbers stand beside ours and are never judged against them."
+    "the CIs overlap or a method has a single seed, whose CI is a point); the paper's numbers "
+    "stand beside ours and are never judged against them."
 )
 
 
@@ -63,11 +64,14 @@ def export_runs(
     ``dest/<experiment name>/`` (the same layout, so the copy is an experiment the report
     reads); returns the copied experiments.
 
+    An experiment that is already its own copy under ``dest`` (a page's exported run whose
+    original folder is gone, beside a new run being added) is kept as it is.
+
     Refuses (:class:`~corl_bench.errors.UsageError`, nothing written) when the copy would
     exceed ``max_bytes``, when two experiments share a name, when ``dest`` lies inside an
-    experiment or the experiment is already the copy under ``dest``, or when an earlier copy
-    under ``dest`` holds anything but text records (a checkpoint, a log), which this never
-    overwrites. A job's files are replaced wholesale,
+    experiment or an experiment and its copy under ``dest`` nest otherwise, or when an
+    earlier copy under ``dest`` holds anything but text records (a checkpoint, a log),
+    which this never overwrites. A job's files are replaced wholesale,
     so a re-export after ``--resume`` leaves no stale record.
     """
     experiments = [Path(e) for e in experiments]
@@ -77,7 +81,10 @@ def export_runs(
     if twice:
         raise UsageError(f"--export-runs: two experiments are named {', '.join(twice)}; rename one")
     plan: list[tuple[Path, Path]] = []
+    kept = [e for e in experiments if (dest / e.resolve().name).resolve() == e.resolve()]
     for experiment in experiments:
+        if experiment in kept:
+            continue
         if dest.resolve().is_relative_to(experiment.resolve()):
             raise UsageError(f"--export-runs {dest} lies inside the experiment {experiment}")
         target = dest / experiment.resolve().name
@@ -85,8 +92,7 @@ def export_runs(
             experiment.resolve()
         ) or experiment.resolve().is_relative_to(target.resolve()):
             raise UsageError(
-                f"--export-runs: {experiment} is already under {dest}; "
-                "write the page from it without --export-runs"
+                f"--export-runs: {experiment} and its copy {target} lie inside each other"
             )
         if (experiment / EXPERIMENT_RECORD).exists():
             plan.append((experiment / EXPERIMENT_RECORD, target / EXPERIMENT_RECORD))
@@ -104,7 +110,8 @@ def export_runs(
             f"{max_bytes / 1e6:.1f} MB limit (--max-export-mb raises it)"
         )
     allowed = set(TEXT_RECORDS) | {EXPERIMENT_RECORD}
-    for experiment in experiments:
+    experiments_copied = [e for e in experiments if e not in kept]
+    for experiment in experiments_copied:
         target = dest / experiment.resolve().name
         if target.exists():
             foreign = sorted(p for p in target.rglob("*") if p.is_file() and p.name not in allowed)
@@ -113,7 +120,7 @@ def export_runs(
                     f"--export-runs: {target} holds {foreign[0]}, which is not a run's text record "
                     "(checkpoints and logs are never exported); remove it first"
                 )
-    for experiment in experiments:
+    for experiment in experiments_copied:
         target = dest / experiment.resolve().name
         if target.exists():
             shutil.rmtree(target)
