@@ -13,12 +13,14 @@ lb = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(lb)
 
 
-def _record(learner: str, score: float, revision: int | None, updates: int = 1000) -> dict:
+def _record(
+    learner: str, score: float, revision: int | None, updates: int = 1000, seed: int = 0
+) -> dict:
     record = {
         "row": learner,
         "learner": learner,
         "task": "hopper",
-        "seed": 0,
+        "seed": seed,
         "updates": updates,
         "score": score,
         "s_per_update": 0.1,
@@ -44,3 +46,26 @@ def test_older_revisions_are_listed_apart_and_not_resumed():
     assert "0.222" in tables and "0.333" in tables and "0.011" not in tables
     assert "0.011" in superseded and lb.REVISIONS["diffuser-pad"][1] in superseded
     assert page == lb.render_page(list(records))  # byte-identical regeneration
+
+
+def test_the_against_bc_table_pairs_seeds_and_names_the_first_point_at_the_target():
+    """bc 0.4 / 0.5 at 1k / 2k (seeds 0 and 1); the diffuser 0.2 / 0.45 on seed 0 only: its
+    ratios are over bc's seed 0 alone (0.50, 0.90), so it holds 0.8x BC from 2,000; a
+    learner that reaches it and falls back (dt: 0.90 then 0.20) is 'not at' its last point."""
+    latest = max(lb.REVISIONS["diffuser-pad"])
+    records = [
+        _record("bc", 0.4, None, 1000, seed=0),
+        _record("bc", 0.8, None, 1000, seed=1),  # only seed 0 pairs with the diffuser
+        _record("bc", 0.5, None, 2000, seed=0),
+        _record("diffuser-pad", 0.2, latest, 1000),
+        _record("diffuser-pad", 0.45, latest, 2000),
+        _record("dt", 0.36, None, 1000),
+        _record("dt", 0.1, None, 2000),
+    ]
+    rows = {
+        line.split(" | ")[0].lstrip("| "): line
+        for line in lb.render_page(records).partition("## Against BC")[2].splitlines()
+        if line.startswith("| ") and " | hopper | " in line
+    }
+    assert rows["diffuser-pad"] == "| diffuser-pad | hopper | 0.50 (n=1) | 0.90 (n=1) | 2,000 |"
+    assert rows["dt"].endswith("| 0.90 (n=1) | 0.20 (n=1) | not at 2,000 |")

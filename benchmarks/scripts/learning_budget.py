@@ -421,6 +421,67 @@ def _tables(records: list[dict], level: str = "##") -> list[str]:
     return lines
 
 
+TARGET = 0.8  # issue 17: every learner within 0.8x the BC learner's score on each task
+
+
+def _against_bc(records: list[dict]) -> list[str]:
+    """Each learner's mean score over BC's at the same task and point, on the seeds both
+    have, and the first point at which it reaches :data:`TARGET`."""
+    tasks = [t for t in get_sequence(SEQUENCE).task_names if any(r["task"] == t for r in records)]
+    points = sorted({r["updates"] for r in records})
+    bc = {(r["task"], r["updates"], r["seed"]): r["score"] for r in records if r["row"] == "bc"}
+    rows = sorted(
+        {r["row"] for r in records if r["learner"] != "bc"},
+        key=lambda k: (
+            list(LEARNERS).index(k.split(" ")[0]) if k.split(" ")[0] in LEARNERS else 99,
+            k,
+        ),
+    )
+    lines = [
+        "## Against BC",
+        "",
+        f"A learner's mean score over `bc`'s at the same task and number of updates, on the "
+        f"seeds both have (n); the target is {TARGET}x BC within 10,000 updates. The last "
+        "column is the first point from which on every measured point reaches it (a budget "
+        "one can choose), or the last point measured when the last one misses it.",
+        "",
+        "| learner | task | " + " | ".join(f"{p:,}" for p in points) + f" | {TARGET}x BC from |",
+        "|---|---|" + "---|" * (len(points) + 1),
+    ]
+    for key in rows:
+        for task in tasks:
+            mine = {
+                (r["updates"], r["seed"]): r["score"]
+                for r in records
+                if r["row"] == key and r["task"] == task
+            }
+            if not mine:
+                continue
+            cells, ratios = [], []
+            for point in points:
+                seeds = sorted(s for (p, s) in mine if p == point and (task, p, s) in bc)
+                reference = float(np.mean([bc[(task, point, s)] for s in seeds])) if seeds else 0
+                if not seeds or reference <= 0:
+                    cells.append("")
+                    continue
+                ratio = float(np.mean([mine[(point, s)] for s in seeds])) / reference
+                cells.append(f"{ratio:.2f} (n={len(seeds)})")
+                ratios.append((point, ratio))
+            held = None  # the first point from which on every compared point reaches TARGET
+            for point, ratio in reversed(ratios):
+                if ratio < TARGET:
+                    break
+                held = point
+            if held is not None:
+                verdict = f"{held:,}"
+            elif ratios:
+                verdict = f"not at {ratios[-1][0]:,}"
+            else:
+                verdict = "no BC run to compare"
+            lines.append(f"| {key} | {task} | " + " | ".join(cells) + f" | {verdict} |")
+    return lines + [""]
+
+
 def render_page(records: list[dict]) -> str:
     """The markdown page, a pure function of the records: the current revision of every
     learner in the tables and the figure, older revisions apart (superseded)."""
@@ -451,6 +512,7 @@ def render_page(records: list[dict]) -> str:
     ]
     live = [r for r in records if current(r)]
     lines += _tables(live)
+    lines += _against_bc(live)
     lines += ["![learning curves](learning-budget-d4rl-m.png)", ""]
     old = sorted({(r["learner"], revision(r)) for r in records if not current(r)})
     if old:
