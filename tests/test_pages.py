@@ -546,3 +546,21 @@ def test_report_interval_frame_is_what_the_claims_read(tmp_path):
     )
     assert claims_module.estimates_of(frame, "cw3", "forgetting") == {"a": (0.1, 0.0, 0.2, 3)}
     assert claims_module.estimates_of(frame, "cw10", "forgetting") == {}
+
+
+def test_the_per_task_table_matches_hand_computed_matrices(tmp_path):
+    """finetune's own scores R[i, i] over seeds 0 and 1: (0.8 + 0.6) / 2 = 0.700, (0.9 + 1.0)
+    / 2 = 0.950, (0.7 + 0.9) / 2 = 0.800; after the last task 0.350 and 0.350; over
+    separate's own 0.9 / 0.95 / 0.8: 0.78 / 1.00 / 1.00."""
+    import test_report
+
+    experiment = test_report._experiment(tmp_path / "exp")
+    page = tmp_path / "cw3.md"
+    write_page([experiment], page, claims=None, reps=50)
+    text = page.read_text()
+    table = text.partition("### Own-task and final scores per task")[2].partition("###")[0]
+    assert "| Method | push-v3 | window-open-v3 | reach-v3 | own / separate | seeds |" in table
+    assert (
+        "| finetune | 0.700 -> 0.350 | 0.950 -> 0.350 | 0.800 | 0.78 / 1.00 / 1.00 | 2 |" in table
+    )
+    assert "| separate | 0.900 -> 0.900 | 0.950 -> 0.950 | 0.800 | - | 2 |" in table

@@ -107,6 +107,52 @@ def summary_table(summary: pd.DataFrame, sequence: str) -> Table:
     )
 
 
+TASK_LEGEND = (
+    "Per task, mean over seeds: the score when the task was learned (own, R[i, i]) -> after "
+    "the last task (R[N-1, i]; the last task has only its own); own / separate = the own "
+    "score over `separate`'s (one BC policy per task) mean own score, task by task."
+)
+
+
+def task_table(records: list, sequence: str, order: list[str]) -> Table:
+    """Each method's own-task scores R[i, i] and final scores R[N-1, i] per task (mean over
+    its seeds), and its own scores over ``separate``'s, in the methods' ``order``."""
+    from corl_bench.report.aggregate import group_runs
+
+    groups = {m: runs for (seq, m), runs in group_runs(records).items() if seq == sequence}
+    tasks = groups[next(iter(groups))][0].task_names if groups else []
+
+    def own(runs) -> np.ndarray:
+        return np.array([np.mean([r.last[i, i] for r in runs]) for i in range(len(tasks))])
+
+    reference = own(groups["separate"]) if "separate" in groups else None
+    rows, refs = [], []
+    for method in [m for m in order if m in groups]:
+        runs = groups[method]
+        mine = own(runs)
+        final = np.array([np.mean([r.last[-1, i] for r in runs]) for i in range(len(tasks))])
+        cells = [
+            _fmt(mine[i]) if i == len(tasks) - 1 else f"{_fmt(mine[i])} -> {_fmt(final[i])}"
+            for i in range(len(tasks))
+        ]
+        if reference is None or method == "separate":
+            ratio = "-"
+        else:
+            ratio = " / ".join(
+                f"{m / r:.2f}" if r > 0 and np.isfinite(m) else "n/a"
+                for m, r in zip(mine, reference)
+            )
+        row = [method, *cells, ratio, str(len(runs))]
+        (refs if runs[0].is_reference else rows).append(row)
+    return Table(
+        "Own-task and final scores per task",
+        ["Method", *tasks, "own / separate", "seeds"],
+        rows,
+        refs,
+        TASK_LEGEND,
+    )
+
+
 def interval_table(intervals: pd.DataFrame, sequence: str) -> Table:
     part = intervals[intervals["sequence"] == sequence]
 

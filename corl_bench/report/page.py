@@ -455,10 +455,10 @@ def write_page(
     The page stamps, once, the command that regenerates it, the runs' ``corl-bench run`` line,
     commit, machine, date and preset (each from the runs' records; where runs disagree the
     stamp and a note say so); then the claims table (``claims``; ``None``: none), the tables
-    (mean ± std, IQM with 95% stratified-bootstrap CIs of AP, forgetting, BWT and FWT,
-    probability of improvement, fairness: parameters, retained samples, wall time), the
-    heatmaps and the interval chart, the grid's cost (job walls and the ``--jobs`` makespan)
-    and the notes (failed jobs included).
+    (mean ± std, own-task and final scores per task, IQM with 95% stratified-bootstrap CIs
+    of AP, forgetting, BWT and FWT, probability of improvement, fairness: parameters,
+    retained samples, wall time), the heatmaps and the interval chart, the grid's cost (job
+    walls and the ``--jobs`` makespan) and the notes (failed jobs included).
     """
     from corl_bench.experiment import describe_failure, failed_jobs
     from corl_bench.report import aggregate, build_summary, document, stats
@@ -521,7 +521,12 @@ def write_page(
     lines += _stamp(records, chosen, command, notes)
     lines += _claims_section(Path(claims) if claims is not None else None, intervals, chosen, root)
     lines += ["## Tables", ""]
-    tables = [document.summary_table(summary, chosen), document.interval_table(intervals, chosen)]
+    order = [str(m) for m in summary[summary["sequence"] == chosen]["method"]]
+    tables = [
+        document.summary_table(summary, chosen),
+        document.task_table(records, chosen, order),
+        document.interval_table(intervals, chosen),
+    ]
     poi = document.improvement_table(improvement, chosen)
     tables += [poi] if poi is not None else []
     tables.append(document.fairness_table(fairness, chosen))
