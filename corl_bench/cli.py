@@ -179,6 +179,11 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument(
         "--all-baselines", action="store_true", help="every continual method with a search space"
     )
+    tune.add_argument(
+        "--methods",
+        default=None,
+        help="A,B,...: some of --all-baselines' methods on its one budget and record",
+    )
     tune.add_argument("--seq", required=True)
     tune.add_argument("--trials", type=int, required=True)
     tune.add_argument("--preset", default="smoke")
@@ -588,14 +593,18 @@ def _cmd_pretrain(args) -> int:
 
 
 def _cmd_tune(args) -> int:
+    from corl_bench.flags import parse_list
     from corl_bench.tuning import export_tuned, tune, tune_all
 
-    if args.all_baselines == bool(args.method):
-        raise UsageError("tune needs exactly one of --method NAME or --all-baselines")
-    if args.all_baselines:
+    if [bool(args.method), args.all_baselines, args.methods is not None].count(True) != 1:
+        raise UsageError(
+            "tune needs exactly one of --method NAME, --methods A,B or --all-baselines"
+        )
+    if args.all_baselines or args.methods is not None:
         if args.study:
             raise UsageError(
-                "--study names one study; --all-baselines names each method's study itself"
+                "--study names one study; --all-baselines and --methods name each method's "
+                "study themselves"
             )
         results, record = tune_all(
             args.seq,
@@ -609,6 +618,7 @@ def _cmd_tune(args) -> int:
             workers=args.workers,
             param_budget=args.param_budget,
             fixed=args.assignments,
+            methods=None if args.methods is None else parse_list(args.methods, "methods"),
         )
     else:
         study, where = tune(

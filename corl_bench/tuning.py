@@ -382,13 +382,25 @@ def tune_all(
     param_budget: int | None = None,
     fixed: list[str] | None = None,
 ):
-    """Tune every continual method with a search space on one budget (trials, preset, seeds,
-    and the ``fixed`` ``--set`` assignments every trial runs with, e.g. a per-trial
-    ``run.steps_per_task``), and record that budget and each method's study in
-    ``all-baselines-<seq>-<preset>-s<seed>.json``."""
+    """Tune every continual method with a search space (or the subset ``methods``) on one
+    budget (trials, preset, seeds, and the ``fixed`` ``--set`` assignments every trial runs
+    with, e.g. a per-trial ``run.steps_per_task``), and record that budget and each method's
+    study in ``all-baselines-<seq>-<preset>-s<seed>.json``.
+
+    The record is one budget's: a later call with the same budget (another subset, or a
+    stopped call resumed) adds its studies to it, and a call with another budget is refused,
+    so the record never mixes two budgets. ``left_out`` names the tunable methods not tuned
+    on it yet: a page that reads the record says which methods ran at their card's values."""
     from corl_bench.results import write_json
 
-    methods = methods or tunable_methods()
+    tunable = tunable_methods()
+    methods = methods or tunable
+    untunable = [m for m in methods if m not in tunable]
+    if untunable:
+        raise UsageError(
+            f"not a continual method with a search space: {', '.join(untunable)} "
+            "(`corl-bench list methods`; references are not tuned)"
+        )
     results, record = (
         [],
         {
@@ -410,6 +422,8 @@ def tune_all(
         Path(record_dir or storage_dir(storage))
         / f"all-baselines-{sequence_name}-{preset}-s{seed}.json"
     )
+    if path.exists():
+        record["studies"] = _same_budget_studies(path, record)
     for method in methods:
         study, where = tune(
             method,
@@ -438,8 +452,34 @@ def tune_all(
             "best_trial": None if best is None else best.number,
             "objective": None if best is None else float(best.value),
         }
+        record["left_out"] = [m for m in tunable if m not in record["studies"]]
         write_json(path, record)  # after each method: a stopped run still says what it did
     return results, path
+
+
+# What a record's budget is: every field but when and by which version it was written, and
+# what was tuned on it.
+_NOT_BUDGET = ("date", "corl_bench", "studies", "left_out")
+
+
+def _same_budget_studies(path: Path, record: dict) -> dict:
+    """The studies of the record at ``path``, which must hold the budget of ``record``."""
+    import json
+
+    try:
+        before = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise UsageError(f"{path}: not a readable tuning record ({err})") from None
+    if not isinstance(before, dict):
+        raise UsageError(f"{path}: not a tuning record (a JSON object)")
+    differs = [key for key in record if key not in _NOT_BUDGET and before.get(key) != record[key]]
+    if differs:
+        shown = ", ".join(f"{key} {before.get(key)!r} (now {record[key]!r})" for key in differs)
+        raise UsageError(
+            f"{path} records another budget: {shown}; tune on its budget, or keep this one "
+            "apart with another --storage"
+        )
+    return dict(before.get("studies") or {})
 
 
 def export_tuned(

@@ -277,3 +277,53 @@ def test_trial_directories_belong_to_the_study_on_its_storage(
     )
     assert [t.state.name for t in fresh.trials] == ["COMPLETE"]
     assert trial_root(fresh, f"sqlite:///{tmp_path / 'one' / 'study.db'}") != roots[0]
+
+
+def test_tuning_record_holds_one_budget(tmp_path, monkeypatch):
+    """Subsets tuned one after another on one budget share one record, which says what is
+    left untuned; a call with another budget cannot write into it."""
+    import json
+
+    import optuna
+
+    from corl_bench import tuning
+
+    tuned = []
+
+    def fake_tune(method, *args, **kwargs):  # the record, not the trials, is under test
+        tuned.append(method)
+        return optuna.create_study(study_name=f"{method}-study"), "memory"
+
+    monkeypatch.setattr(tuning, "tune", fake_tune)
+    monkeypatch.setattr(tuning, "tunable_methods", lambda: ["a", "b", "c"])
+    _, path = tuning.tune_all("cw3", 4, methods=["a"], record_dir=tmp_path, fixed=["x=1"])
+    record = json.loads(path.read_text())
+    assert set(record["studies"]) == {"a"} and record["left_out"] == ["b", "c"]
+
+    _, again = tuning.tune_all("cw3", 4, methods=["c"], record_dir=tmp_path, fixed=["x=1"])
+    record = json.loads(again.read_text())
+    assert again == path and set(record["studies"]) == {"a", "c"}
+    assert record["studies"]["a"]["study"] == "a-study" and record["left_out"] == ["b"]
+
+    with pytest.raises(UsageError, match=r"records another budget: trials 4 \(now 5\)"):
+        tuning.tune_all("cw3", 5, methods=["b"], record_dir=tmp_path, fixed=["x=1"])
+    with pytest.raises(UsageError, match=r"fixed \['x=1'\] \(now \['x=2'\]\)"):
+        tuning.tune_all("cw3", 4, methods=["b"], record_dir=tmp_path, fixed=["x=2"])
+    with pytest.raises(UsageError, match="not a continual method with a search space: d"):
+        tuning.tune_all("cw3", 4, methods=["d"], record_dir=tmp_path, fixed=["x=1"])
+    assert tuned == ["a", "c"]  # nothing ran on a refused budget
+    assert set(json.loads(path.read_text())["studies"]) == {"a", "c"}
+
+
+def test_tune_cli_takes_one_way_to_name_methods(capsys):
+    from corl_bench.cli import main
+
+    for argv in (
+        ["tune", "--seq", "cw3", "--trials", "1"],
+        ["tune", "--seq", "cw3", "--trials", "1", "--method", "l2-bc", "--methods", "l2-bc"],
+        ["tune", "--seq", "cw3", "--trials", "1", "--all-baselines", "--methods", "l2-bc"],
+    ):
+        assert main(argv) == 2
+        assert "exactly one of --method NAME, --methods A,B or --all-baselines" in (
+            capsys.readouterr().err
+        )
