@@ -502,6 +502,7 @@ def export_tuned(
             "workers": budget.get("workers", 1),
             "param_budget": budget.get("param_budget"),
             "fixed": budget.get("fixed") or [],
+            "forgetting_penalty": budget.get("forgetting_penalty", 0.0),
             "date": _dt.date.today().isoformat(),
             "corl_bench": __version__,
         }

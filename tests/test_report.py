@@ -383,6 +383,51 @@ def test_fairness_block(tmp_path):
     assert table.references[0][:2] == ["separate", "default"]  # references in their own block
 
 
+def test_fairness_says_whether_the_tuning_budget_was_one(tmp_path):
+    """The fairness block states the tuning budget once when every tuned method shares it,
+    names the methods that ran untuned, and says so when two tuned methods got different
+    budgets (issue 18: one budget for everyone, or said plainly)."""
+    from corl_bench.report.aggregate import build_fairness
+    from corl_bench.report.document import fairness_table
+
+    def tuned(study, trials, fixed=()):
+        return {
+            "values": {"learner.lr": 0.001},
+            "study": study,
+            "trials": trials,
+            "preset": "quick",
+            "tuning_seeds": [10000],
+            "fixed": list(fixed),
+        }
+
+    last = np.full((3, 3), 0.5)
+    own = OWN_SCORES[("finetune", 0)]
+    _write_run(tmp_path, "ewc-bc", 0, last, own, False, tuned=tuned("e", 10))
+    _write_run(tmp_path, "l2-bc", 0, last, own, False, tuned=tuned("l", 10))
+    _write_run(tmp_path, "vqcd", 0, last, own, False)
+    _write_run(tmp_path, "separate", 0, last, own, True)  # references are never tuned
+    legend = fairness_table(build_fairness(load_experiment(tmp_path)), SEQUENCE).legend
+    assert legend.endswith(
+        "Tuned on one budget (10 trials at quick, tuning seed 10000): ewc-bc, l2-bc. "
+        "At their card's values (untuned): vqcd."
+    )
+
+    _write_run(
+        tmp_path, "mas-bc", 0, last, own, False, tuned=tuned("m", 4, ["run.steps_per_task=500"])
+    )
+    legend = fairness_table(build_fairness(load_experiment(tmp_path)), SEQUENCE).legend
+    assert (
+        "Tuned on 2 different budgets, so the tuned methods did not get equal tuning: "
+        "10 trials at quick, tuning seed 10000 (ewc-bc, l2-bc); 4 trials at quick, tuning seed "
+        "10000, every trial with --set run.steps_per_task=500 (mas-bc)." in legend
+    )
+
+    untuned = tmp_path / "untuned"
+    _write_run(untuned, "vqcd", 0, last, own, False)
+    legend = fairness_table(build_fairness(load_experiment(untuned)), SEQUENCE).legend
+    assert legend.endswith("No continual method was tuned: each ran at its card's values.")
+
+
 def _tuning_study(tmp_path):
     import optuna
     from optuna.storages.journal import JournalFileBackend

@@ -219,7 +219,24 @@ def _tuning(config: dict) -> dict:
         "trials": tuned.get("trials"),
         "study": tuned.get("study"),
         "tuning_preset": tuned.get("preset"),
+        "tuning_budget": tuning_budget(tuned) if values else None,
     }
+
+
+def tuning_budget(tuned: dict) -> str:
+    """The budget a tuned block was tuned on, as one comparable phrase: trials, preset, tuning
+    seeds, the settings every trial ran with (``--set``), parameter budget, penalty."""
+    seeds = tuned.get("tuning_seeds")
+    parts = [f"{tuned.get('trials')} trials at {tuned.get('preset')}"]
+    if seeds:
+        parts.append("tuning seed" + ("s " if len(seeds) > 1 else " ") + ",".join(map(str, seeds)))
+    if tuned.get("fixed"):
+        parts.append("every trial with " + " ".join(f"--set {a}" for a in tuned["fixed"]))
+    if tuned.get("param_budget"):
+        parts.append(f"parameter budget {tuned['param_budget']}")
+    if tuned.get("forgetting_penalty"):
+        parts.append(f"forgetting penalty {tuned['forgetting_penalty']}")
+    return ", ".join(parts)
 
 
 def _mean(values: list) -> float:

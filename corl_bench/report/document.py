@@ -220,6 +220,7 @@ def fairness_table(fairness: pd.DataFrame, sequence: str) -> Table:
         ]
 
     rows, refs = _split(part, render)
+    legend = f"{FAIRNESS_LEGEND} {_budget_sentence(part)}"
     headers = [
         "Method",
         "Hyperparameters",
@@ -232,7 +233,31 @@ def fairness_table(fairness: pd.DataFrame, sequence: str) -> Table:
         "Peak RSS (MB)",
         "Peak GPU (MB)",
     ]
-    return Table("Fairness", headers, rows, refs, FAIRNESS_LEGEND)
+    return Table("Fairness", headers, rows, refs, legend)
+
+
+def _budget_sentence(part: pd.DataFrame) -> str:
+    """Whether the continual methods were tuned on one budget, and which ran untuned."""
+    continual = part[~part["reference"].astype(bool)]
+    tuned = continual[continual["tuned"].astype(bool)]
+    untuned = sorted(continual.loc[~continual["tuned"].astype(bool), "method"])
+    if len(tuned) == 0:
+        return "No continual method was tuned: each ran at its card's values."
+    budgets: dict[str, list[str]] = {}
+    for _, row in tuned.iterrows():
+        budgets.setdefault(str(row["tuning_budget"]), []).append(str(row["method"]))
+    if len(budgets) == 1:
+        ((budget, methods),) = budgets.items()
+        sentence = f"Tuned on one budget ({budget}): {', '.join(sorted(methods))}."
+    else:
+        listed = "; ".join(f"{b} ({', '.join(sorted(m))})" for b, m in sorted(budgets.items()))
+        sentence = (
+            f"Tuned on {len(budgets)} different budgets, so the tuned methods did not get "
+            f"equal tuning: {listed}."
+        )
+    if untuned:
+        sentence += f" At their card's values (untuned): {', '.join(untuned)}."
+    return sentence
 
 
 # renderers ------------------------------------------------------------------------------
