@@ -390,7 +390,8 @@ def tune_all(
     The record is one budget's: a later call with the same budget (another subset, or a
     stopped call resumed) adds its studies to it, and a call with another budget is refused,
     so the record never mixes two budgets. ``left_out`` names the tunable methods not tuned
-    on it yet: a page that reads the record says which methods ran at their card's values."""
+    on it yet (the runs' own provenance is what the pages' fairness block reads; the record
+    is the tuning's account of itself)."""
     from corl_bench.results import write_json
 
     tunable = tunable_methods()
