@@ -77,6 +77,49 @@ def test_pad_alignment_pads_and_masks_and_slices():
         NoAlignment(d4rl, {})
 
 
+class _Observations:
+    """The two things an alignment's fit reads from a task's data handle."""
+
+    def __init__(self, task_index: int, observations: np.ndarray):
+        self.task_indices = [task_index]
+        self._observations = observations
+
+    def arrays(self, position: int = 0) -> dict:
+        return {"observations": self._observations.copy()}
+
+
+def test_first_task_normalization_keeps_the_first_tasks_statistics_for_every_task():
+    d4rl = get_sequence("d4rl-m")  # hopper 11 dims, then walker2d 17
+    rng = np.random.default_rng(0)
+    hopper = rng.normal(3.0, 2.0, size=(500, 11))
+    pad = PadAlignment(d4rl, {"normalize": "first_task"})
+    assert not pad.needs_task_id
+    pad.fit(d4rl.tasks[0], _Observations(0, hopper))
+    pad.fit(d4rl.tasks[1], _Observations(1, rng.normal(-5.0, 9.0, size=(500, 17))))
+    mean, std = hopper.mean(axis=0), hopper.std(axis=0)
+    walker = rng.normal(size=(4, 17)).astype(np.float32)
+    expected = walker.copy()
+    expected[:, :11] = (walker[:, :11] - mean) / std  # walker2d's own data changed nothing
+    for task_id in (1, None):  # the same with or without the task id
+        np.testing.assert_allclose(pad.observations(walker, task_id), expected, rtol=1e-5)
+    np.testing.assert_allclose(
+        pad.observations(hopper[:3], None)[:, :11], (hopper[:3] - mean) / std, rtol=1e-4
+    )
+
+
+def test_per_task_normalization_needs_the_task_id_and_a_bad_mode_is_one_line():
+    d4rl = get_sequence("d4rl-m")
+    assert PadAlignment(d4rl, {"normalize": True}).needs_task_id
+    assert not PadAlignment(d4rl, {"normalize": False}).needs_task_id
+    assert not create_method(resolve_config("l2m", d4rl, "smoke"), d4rl, 0).needs_task_id
+    # per-task statistics are picked by the task id, so an l2m that normalizes per task
+    # cannot run --task-agnostic (it would act on raw states it never trained on)
+    config = resolve_config("l2m", d4rl, "smoke", ["alignment.normalize=true"])
+    assert create_method(config, d4rl, 0).needs_task_id
+    with pytest.raises(UsageError, match="alignment.normalize must be"):
+        PadAlignment(d4rl, {"normalize": "yes"})
+
+
 def test_padded_action_dimensions_add_nothing_to_the_bc_loss():
     d4rl = get_sequence("d4rl-m")
     config = resolve_config("finetune", d4rl, "smoke")

@@ -15,6 +15,24 @@ from corl_bench.errors import UsageError
 from corl_bench.methods.registry import register_alignment
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
+NORMALIZE_MODES = {
+    False: None,
+    True: "per_task",
+    "per_task": "per_task",
+    "first_task": "first_task",
+}
+
+
+def _normalize_mode(value) -> str | None:
+    """``alignment.normalize``: false (raw states), true / per_task (each task's own
+    statistics; the method then needs the task id at evaluation) or first_task."""
+    try:
+        return NORMALIZE_MODES[value]
+    except (KeyError, TypeError):
+        raise UsageError(
+            f"alignment.normalize must be false, true (per_task) or first_task, not {value!r}"
+        ) from None
+
 
 def _position(task: TaskSpec, data) -> int:
     """Where ``task`` is within the handle (a multitask handle holds every task)."""
@@ -27,17 +45,33 @@ class Alignment:
     def __init__(self, sequence: SequenceSpec, config: dict):
         self.sequence = sequence
         self.config = config
+        self.normalize = _normalize_mode(config.get("normalize", False))
         self.normalizers: dict[int, GaussianNormalizer] = {}
 
+    @property
+    def needs_task_id(self) -> bool:
+        """Per-task statistics are picked by the task id at evaluation."""
+        return self.normalize == "per_task"
+
     def _fit_normalizer(self, task: TaskSpec, data) -> None:
-        """Per-task observation statistics, from the task's own data (``normalize: true``)."""
-        if self.config.get("normalize", False):
-            self.normalizers[task.index] = GaussianNormalizer.fit(
-                data.arrays(_position(task, data))["observations"]
-            )
+        """Observation statistics from the task's own data, in its phase: every task's
+        (``normalize: true``), or only the first task's, kept for all (``first_task``)."""
+        if self.normalize is None or (self.normalize == "first_task" and self.normalizers):
+            return
+        self.normalizers[task.index] = GaussianNormalizer.fit(
+            data.arrays(_position(task, data))["observations"]
+        )
 
     def _normalized(self, observations: np.ndarray, task_id: int | None) -> np.ndarray:
         observations = np.asarray(observations, dtype=np.float32)
+        if self.normalize == "first_task" and self.normalizers:
+            # the first task's statistics for every task, with or without its id, on the
+            # leading dimensions they cover (a wider task's extra dimensions stay raw)
+            first = self.normalizers[min(self.normalizers)]
+            width = min(observations.shape[-1], first.mean.shape[-1])
+            out = observations.copy()
+            out[..., :width] = (observations[..., :width] - first.mean[:width]) / first.std[:width]
+            return out
         normalizer = self.normalizers.get(task_id) if task_id is not None else None
         return normalizer.normalize(observations) if normalizer is not None else observations
 
@@ -176,6 +210,10 @@ class QSAAlignment(Alignment):
                 f"alignment.aligned_states must be quantized or encoded, not {self.state_code}"
             )
         self.latent_normalizers: dict[int, GaussianNormalizer] = {}
+
+    @property
+    def needs_task_id(self) -> bool:
+        return True  # each task has its own encoder
 
     @property
     def obs_dim(self) -> int:

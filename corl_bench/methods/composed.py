@@ -47,7 +47,9 @@ class ComposedMethod(Method):
         )
         self.strategy.setup()
         self.needs_task_id = (
-            self.strategy.needs_task_id or self.strategy.learner_for(0).needs_task_id
+            self.strategy.needs_task_id
+            or self.strategy.learner_for(0).needs_task_id
+            or self.alignment.needs_task_id
         )
 
     # building blocks the strategies use ---------------------------------------------
