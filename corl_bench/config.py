@@ -187,8 +187,8 @@ def checked_type(dotted: str, current, value, origin: str = "--set"):
     """``value`` for a key whose default is ``current``, of the default's type: an int key
     takes integers (``1e3`` too), a float key any number, a bool key true/false, a string
     key a string, a list key a list. A key whose default is null takes anything."""
-    if current is None or value is None:
-        return value
+    if current is None or value is None or dotted in _choices():
+        return value  # a key of a few values (a flag that also takes a word): check_ranges
 
     def wrong(expected: str):
         return UsageError(f"{dotted} (in {origin}) expects {expected}, got {value!r}")
@@ -229,19 +229,30 @@ RANGES: dict[str, tuple[float, str]] = {
 }
 
 
-# run keys that take one of a few words (the fast path: corl_bench/methods/accel.py)
-def _choices() -> dict[str, tuple[str, ...]]:
+# keys that take one of a few values (the fast path: corl_bench/methods/accel.py; the
+# state normalizers: corl_bench/methods/align.py)
+def _choices() -> dict[str, tuple]:
     from corl_bench.methods.accel import COMPILE_MODES, PRECISIONS
+    from corl_bench.methods.align import NORMALIZE_MODES
 
-    return {"run.precision": PRECISIONS, "run.compile": COMPILE_MODES}
+    return {
+        "run.precision": PRECISIONS,
+        "run.compile": COMPILE_MODES,
+        "alignment.normalize": tuple(NORMALIZE_MODES),
+    }
+
+
+def _word(value) -> str:
+    return str(value).lower() if isinstance(value, bool) else str(value)
 
 
 def check_ranges(config: dict) -> None:
     for dotted, valid in _choices().items():
         section, key = dotted.split(".")
         value = config.get(section, {}).get(key)
-        if value is not None and value not in valid:
-            raise UsageError(f"{dotted} must be one of {', '.join(valid)}, got {value!r}")
+        if value is not None and (isinstance(value, (list, dict)) or value not in valid):
+            words = ", ".join(_word(v) for v in valid)
+            raise UsageError(f"{dotted} must be one of {words}, got {_word(value)!r}")
     flat = flatten({k: v for k, v in config.items() if k != "provenance"})
     for dotted, value in flat.items():
         if not isinstance(value, (int, float)) or isinstance(value, bool):

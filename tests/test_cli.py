@@ -41,6 +41,23 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
             "--seeds expects integers",
         ),
         (["run", "--methods", "separate", "--seq", "cw3", "--task-agnostic"], "needs the task id"),
+        (
+            ["run", "--methods", "l2m", "--seq", "cw3", "--set", "alignment.normalize=first"],
+            "alignment.normalize must be one of false, true, per_task, first_task, got 'first'",
+        ),
+        (
+            [
+                "run",
+                "--methods",
+                "l2m",
+                "--seq",
+                "cw3",
+                "--task-agnostic",
+                "--set",
+                "alignment.normalize=true",
+            ],
+            "needs the task id",
+        ),
         (["show", "method", "ewcc"], "unknown method 'ewcc'"),
         (["list", "things"], "unknown list target 'things'"),
         (["frobnicate"], "invalid choice"),
