@@ -26,7 +26,9 @@ card's ``strategy.pretrain_*`` keys.
 ``corl-bench run`` pre-trains whatever a run with ``strategy.backbone=pretrained`` lacks, from
 the run's own resolved config (its ``--set`` assignments included). The cache file's name
 carries a digest of every setting that changes the backbone (:func:`backbone_settings`), so
-a run never loads a backbone of another configuration.
+a run never loads a backbone of another configuration. An interrupted pre-training resumes
+from its last checkpoint (``<name>.partial.pt`` beside the backbone, same key) to the
+backbone the uninterrupted one gives.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from corl_bench import checkpoint as checkpoints
 from corl_bench.atomic import atomic_write_bytes
 from corl_bench.config import resolve_config
 from corl_bench.errors import UsageError, unknown_choice
@@ -247,6 +250,17 @@ def backbone_file(
 
 
 # the schedule ------------------------------------------------------------------------------
+# an interrupted pre-training continues from its last checkpoint (every CHECKPOINT_EVERY
+# steps, a multiple of the 500-step loss chunks), kept beside the backbone's file under the
+# same key, so only a pre-training of the very same backbone resumes it
+CHECKPOINT_EVERY = 1000
+PARTIAL_KEYS = ("step", "method", "rng", "losses")
+
+
+def partial_file(path: Path) -> Path:
+    return path.with_name(path.stem + ".partial.pt")
+
+
 def warmup_cosine(step: int, total: int, warmup: int, lr: float, lr_min: float) -> float:
     """L2M's pre-training learning rate at update ``step`` (0-based): ``lr * (step + 1) /
     warmup`` during the warm-up, then a cosine from ``lr`` towards ``lr_min`` over ``total``
@@ -287,7 +301,7 @@ def pretrain(
     from corl_bench.data.sources import load_source
     from corl_bench.methods.catalog import create_method
     from corl_bench.protocol.guard import TaskData
-    from corl_bench.seeding import seed_everything
+    from corl_bench.seeding import global_rng_state, seed_everything, set_global_rng_state
 
     if source == "first-task":
         raise UsageError(
@@ -345,9 +359,17 @@ def pretrain(
     model.optimizer = pretraining_optimizer(learner, strategy)
     lr, lr_min = float(strategy["pretrain_lr"]), float(strategy["pretrain_lr_min"])
     warmup = int(strategy["pretrain_warmup_steps"])
-    bar = tqdm(total=steps, desc="pre-train", unit="step", disable=not progress)
-    losses, chunk_loss = [], 0.0
-    for step in range(steps):
+    losses, chunk_loss, first = [], 0.0, 0
+    partial = partial_file(path)
+    if partial.exists():  # an interrupted pre-training of this very backbone: continue it
+        state = checkpoints.load(partial, required=PARTIAL_KEYS)
+        model.load_state_dict(state["method"])
+        set_global_rng_state(state["rng"])
+        first, losses = int(state["step"]), list(state["losses"])
+        if log is not None:
+            log.line(f"pre-train {method} resumes at step {first}/{steps}", always=True)
+    bar = tqdm(total=steps, initial=first, desc="pre-train", unit="step", disable=not progress)
+    for step in range(first, steps):
         for group in model.optimizer.param_groups:
             group["lr"] = warmup_cosine(step, steps, warmup, lr, lr_min)
         chunk_loss += model.train_steps(1)["loss"]
@@ -360,13 +382,24 @@ def pretrain(
                 log.line(
                     f"pre-train {method} step {step + 1}/{steps} loss={losses[-1]:.4f} "
                     f"elapsed {format_duration(elapsed)} "
-                    f"eta {format_duration(elapsed / (step + 1) * (steps - step - 1))}"
+                    f"eta {format_duration(elapsed / (step + 1 - first) * (steps - step - 1))}"
                 )
+        if (step + 1) % CHECKPOINT_EVERY == 0 and step + 1 < steps:
+            checkpoints.save(
+                partial,
+                {
+                    "step": step + 1,
+                    "method": model.state_dict(),
+                    "rng": global_rng_state(),
+                    "losses": losses,
+                },
+            )
     bar.close()
     handle.revoke()
     buffer = io.BytesIO()
     torch.save(learner.backbone_state_dict(), buffer)
     atomic_write_bytes(path, buffer.getvalue())
+    partial.unlink(missing_ok=True)
     write_json(
         path.with_suffix(".json"),
         {

@@ -61,6 +61,22 @@ class RowStreams:
         )
 
 
+def global_rng_state() -> dict:
+    """The process-wide generators' states (torch's CPU, numpy's legacy, Python's): what a
+    resumed job restores to draw what the uninterrupted one would have drawn."""
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+
+
+def set_global_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)

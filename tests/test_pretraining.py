@@ -4,6 +4,7 @@ and schedule, under a key that changes with every setting that changes the backb
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -305,3 +306,48 @@ def test_a_refused_source_is_one_line_exit_2(source, seq, expected, capfd):
     assert (
         len(lines) == 1 and lines[0].startswith("corl-bench: error: ") and expected in lines[0]
     ), lines
+
+
+def test_an_interrupted_pretraining_resumes_to_the_backbone_of_an_uninterrupted_one(
+    cw3, monkeypatch
+):
+    torch.set_num_threads(1)
+    import corl_bench.pretraining as pretraining
+    from corl_bench.methods.composed import ComposedMethod
+
+    monkeypatch.setattr(pretraining, "CHECKPOINT_EVERY", 2)
+    sets = ["learner.hidden=12", "run.pretrain_steps=7", "strategy.pretrain_warmup_steps=2"]
+
+    def run():
+        path = pretraining.pretrain("l2m", "mt40", cw3, "smoke", sets, progress=False, limit=2)
+        return path, torch.load(path, weights_only=True)
+
+    path, uninterrupted = run()
+    path.unlink()
+    path.with_suffix(".json").unlink()
+
+    class Killed(Exception):
+        pass
+
+    calls = []
+    train_steps = ComposedMethod.train_steps
+
+    def killed_at_the_sixth_step(self, steps):
+        calls.append(steps)
+        if len(calls) == 6:
+            raise Killed
+        return train_steps(self, steps)
+
+    monkeypatch.setattr(ComposedMethod, "train_steps", killed_at_the_sixth_step)
+    with pytest.raises(Killed):
+        run()
+    partial = pretraining.partial_file(path)
+    assert partial.exists() and not path.exists()  # checkpoints after steps 2 and 4
+    calls.clear()
+    calls.append("not killed again")  # the resumed run is past the sixth call from its first
+    resumed_path, resumed = run()
+    assert len(calls) == 1 + 3  # steps 5 to 7 only: it resumed from the checkpoint at step 4
+    assert resumed_path == path and not partial.exists()
+    assert uninterrupted.keys() == resumed.keys()
+    assert all(torch.equal(uninterrupted[k], resumed[k]) for k in uninterrupted)
+    assert json.loads(path.with_suffix(".json").read_text())["steps"] == 7

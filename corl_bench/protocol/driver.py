@@ -41,7 +41,7 @@ from corl_bench.results import (
     write_json,
     write_yaml,
 )
-from corl_bench.seeding import seed_everything
+from corl_bench.seeding import global_rng_state, seed_everything, set_global_rng_state
 from corl_bench.sequences import SequenceSpec
 from corl_bench.threads import set_torch_threads
 
@@ -255,7 +255,7 @@ def run_method(
         last, best = progress_state["last"], progress_state["best"]
         curves, wall_per_task = progress_state["curves"], progress_state["wall_per_task"]
         train_seconds, global_step = progress_state["train_seconds"], progress_state["global_step"]
-        _set_rng_state(checkpoint["rng"])
+        set_global_rng_state(checkpoint["rng"])
         first = checkpoint["task_index"] + 1
         log(f"resumed after task {checkpoint['task_index']}")
     bar = tqdm(
@@ -418,7 +418,7 @@ def _checkpoint(
             "task_index": task_index,
             "method": method.state_dict(),
             "progress": progress_state,
-            "rng": _rng_state(),
+            "rng": global_rng_state(),
             "config_digest": digest,
         },
     )
@@ -429,24 +429,6 @@ def _read_checkpoint(out_dir: Path, digest: str) -> dict | None:
     if not path.exists():
         return None
     return checkpoints.load_run_checkpoint(path, digest)
-
-
-def _rng_state() -> dict:
-    import random
-
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": np.random.get_state(),
-        "python": random.getstate(),
-    }
-
-
-def _set_rng_state(state: dict) -> None:
-    import random
-
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
 
 
 def load_datasets(
