@@ -254,7 +254,7 @@ def backbone_file(
 # steps, a multiple of the 500-step loss chunks), kept beside the backbone's file under the
 # same key, so only a pre-training of the very same backbone resumes it
 CHECKPOINT_EVERY = 1000
-PARTIAL_KEYS = ("step", "method", "rng", "losses")
+PARTIAL_KEYS = ("step", "method", "rng", "losses", "chunk_loss")
 
 
 def partial_file(path: Path) -> Path:
@@ -366,6 +366,7 @@ def pretrain(
         model.load_state_dict(state["method"])
         set_global_rng_state(state["rng"])
         first, losses = int(state["step"]), list(state["losses"])
+        chunk_loss = float(state["chunk_loss"])
         if log is not None:
             log.line(f"pre-train {method} resumes at step {first}/{steps}", always=True)
     bar = tqdm(total=steps, initial=first, desc="pre-train", unit="step", disable=not progress)
@@ -392,6 +393,7 @@ def pretrain(
                     "method": model.state_dict(),
                     "rng": global_rng_state(),
                     "losses": losses,
+                    "chunk_loss": chunk_loss,
                 },
             )
     bar.close()

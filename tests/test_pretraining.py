@@ -323,6 +323,7 @@ def test_an_interrupted_pretraining_resumes_to_the_backbone_of_an_uninterrupted_
         return path, torch.load(path, weights_only=True)
 
     path, uninterrupted = run()
+    losses = [json.loads(path.with_suffix(".json").read_text())["loss_last_chunk"]]
     path.unlink()
     path.with_suffix(".json").unlink()
 
@@ -350,4 +351,5 @@ def test_an_interrupted_pretraining_resumes_to_the_backbone_of_an_uninterrupted_
     assert resumed_path == path and not partial.exists()
     assert uninterrupted.keys() == resumed.keys()
     assert all(torch.equal(uninterrupted[k], resumed[k]) for k in uninterrupted)
-    assert json.loads(path.with_suffix(".json").read_text())["steps"] == 7
+    record = json.loads(path.with_suffix(".json").read_text())
+    assert record["steps"] == 7 and record["loss_last_chunk"] == pytest.approx(losses[-1])
