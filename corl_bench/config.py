@@ -250,7 +250,7 @@ def check_ranges(config: dict) -> None:
     for dotted, valid in _choices().items():
         section, key = dotted.split(".")
         value = config.get(section, {}).get(key)
-        if value is not None and (isinstance(value, (list, dict)) or value not in valid):
+        if value is not None and value not in valid:
             words = ", ".join(_word(v) for v in valid)
             raise UsageError(f"{dotted} must be one of {words}, got {_word(value)!r}")
     flat = flatten({k: v for k, v in config.items() if k != "provenance"})

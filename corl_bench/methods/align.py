@@ -30,7 +30,7 @@ def _normalize_mode(value) -> str | None:
         return NORMALIZE_MODES[value]
     except (KeyError, TypeError):
         raise UsageError(
-            f"alignment.normalize must be false, true (per_task) or first_task, not {value!r}"
+            f"alignment.normalize must be one of false, true, per_task, first_task, got {value!r}"
         ) from None
 
 
