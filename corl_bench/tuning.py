@@ -4,7 +4,8 @@
 - Objective: average performance after the last task, on tuning seeds disjoint from the
   evaluation seeds (``seeding.TUNING_SEED_OFFSET + k``), minus ``forgetting_penalty`` x
   forgetting when asked (documented in the study's user attributes).
-- Pruning: a median pruner fed the average score over the tasks seen so far after each task.
+- Pruning: a median pruner fed the average score over the tasks seen so far after each task,
+  from the second task on, once :data:`PRUNER` ``n_startup_trials`` trials have completed.
 - Trials: trial k of a study runs under ``trial<k>`` of the study's own directory beside its
   storage (:func:`trial_root`), so two studies of one name on two storages never share one.
 - Storage: a journal file under ``results/tuning/`` by default (safe for several local worker
@@ -34,6 +35,15 @@ from corl_bench.metrics import average_performance, forgetting
 from corl_bench.seeding import TUNING_SEED_OFFSET
 
 DEFAULT_STORAGE_DIR = Path("results") / "tuning"
+
+# The median pruner's settings, recorded in each study (``pruner``). No pruning on the first
+# task's score (``n_warmup_steps``): before a second task a continual strategy's
+# hyperparameters (a penalty's coefficient, a memory's size) have had no effect, so ranking on
+# it prunes on learning-rate luck and noise. Five completed trials before any is pruned
+# (Optuna's default): against the median of two, one lucky evaluation draw cut eight of ten
+# trials of a study. Studies begun before this record (2 start-up trials) resume only if no
+# trial of theirs was pruned before five had completed: the two pruners differ only there.
+PRUNER = {"kind": "median", "n_startup_trials": 5, "n_warmup_steps": 1}
 
 
 def tunable_methods() -> list[str]:
@@ -139,13 +149,35 @@ def fail_stale_trials(study) -> list[int]:
 
 def check_resumable(storage, study_name: str, budget: dict, where: str) -> None:
     """A study resumed (e.g. after its process was killed) must go on with the budget it
-    began with, or its trials would not compare."""
+    began with, and the pruner of :data:`PRUNER`, or its trials would not compare."""
     try:
-        before = storage.get_study_user_attrs(storage.get_study_id_from_name(study_name)).get(
-            "budget"
-        )
+        study_id = storage.get_study_id_from_name(study_name)
     except KeyError:  # a new study
         return
+    attrs = storage.get_study_user_attrs(study_id)
+    before, recorded = attrs.get("budget"), attrs.get("pruner")
+    if recorded is None:  # begun with 2 start-up trials: the same pruner from 5 completed on
+        from optuna.trial import TrialState
+
+        trials = storage.get_all_trials(study_id, states=(TrialState.COMPLETE, TrialState.PRUNED))
+        done = sorted(t.datetime_complete for t in trials if t.state == TrialState.COMPLETE)
+        early = [
+            t.number
+            for t in trials
+            if t.state == TrialState.PRUNED
+            and sum(d < t.datetime_complete for d in done) < PRUNER["n_startup_trials"]
+        ]
+        if early:
+            raise UsageError(
+                f"study '{study_name}' in {where} pruned trials {early} with an older pruner "
+                f"(2 start-up trials, now {PRUNER['n_startup_trials']}); its trials would not "
+                "compare with a resumed study's: move it aside or name another --study"
+            )
+    elif recorded != PRUNER:
+        raise UsageError(
+            f"study '{study_name}' in {where} was begun with pruner {recorded!r} "
+            f"(now {PRUNER!r}); name another --study"
+        )
     if before:
         differs = [
             key
@@ -176,10 +208,9 @@ def open_study(study_name: str, storage: str | None, sampler_seed: int):
         direction="maximize",
         load_if_exists=True,
         sampler=optuna.samplers.TPESampler(seed=sampler_seed),
-        # no pruning on the first task's score: before a second task a continual strategy's
-        # hyperparameters (a penalty's coefficient, a memory's size) have had no effect, so
-        # ranking on it prunes on learning-rate luck and noise
-        pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=1),
+        pruner=optuna.pruners.MedianPruner(
+            n_startup_trials=PRUNER["n_startup_trials"], n_warmup_steps=PRUNER["n_warmup_steps"]
+        ),
     )
     return study, where
 
@@ -311,6 +342,7 @@ def tune(
     )
     study, where = open_study(study_name, storage, seed)
     fail_stale_trials(study)
+    study.set_user_attr("pruner", PRUNER)
     study.set_user_attr(
         "budget",
         {

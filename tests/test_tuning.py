@@ -327,3 +327,67 @@ def test_tune_cli_takes_one_way_to_name_methods(capsys):
         assert "exactly one of --method NAME, --methods A,B or --all-baselines" in (
             capsys.readouterr().err
         )
+
+
+def test_no_trial_is_pruned_before_five_have_completed_nor_on_its_first_task(tmp_path, monkeypatch):
+    from corl_bench.tuning import open_study
+
+    monkeypatch.chdir(tmp_path)
+    study, _ = open_study("p", None, 0)
+
+    def complete(score):
+        trial = study.ask()
+        trial.report(score, step=0)
+        trial.report(score, step=1)
+        study.tell(trial, score)
+
+    def prunes_a_bad_second_task():
+        trial = study.ask()
+        trial.report(0.0, step=0)
+        first = trial.should_prune()  # the first task's score never prunes
+        trial.report(0.0, step=1)
+        verdict = trial.should_prune()
+        study.tell(trial, 0.0)
+        assert not first
+        return verdict
+
+    complete(0.9)
+    complete(0.5)
+    # with two start-up trials this one would be cut against the median of those two
+    assert not prunes_a_bad_second_task()
+    for score in (0.4, 0.6):
+        complete(score)  # five completed now, the unpruned 0.0 among them
+    assert prunes_a_bad_second_task()
+
+
+def test_a_study_pruned_by_the_older_pruner_is_not_resumed(tmp_path, monkeypatch):
+    import optuna
+
+    from corl_bench.tuning import check_resumable, storage_for
+
+    monkeypatch.chdir(tmp_path)
+    budget = {
+        "preset": "smoke",
+        "sequence": "cw3",
+        "tuning_seeds": [10000],
+        "fixed": [],
+        "forgetting_penalty": 0.0,
+    }
+
+    def older_study(name, completed_before_the_pruned_one):
+        """A study begun before the pruner was recorded in it (2 start-up trials), with one
+        pruned trial after ``completed_before_the_pruned_one`` completed ones."""
+        backend, where = storage_for(None, name)
+        study = optuna.create_study(study_name=name, storage=backend, direction="maximize")
+        study.set_user_attr("budget", budget)
+        for _ in range(completed_before_the_pruned_one):
+            study.tell(study.ask(), 0.5)
+        study.tell(study.ask(), state=optuna.trial.TrialState.PRUNED)
+        return backend, where
+
+    # pruned after five completed: the current pruner would have cut it too, so it resumes
+    backend, where = older_study("late", 5)
+    check_resumable(backend, "late", budget, where)
+    backend, where = older_study("early", 2)  # the current pruner would not have cut it
+    with pytest.raises(UsageError, match=r"pruned trials \[2\] with an older pruner"):
+        check_resumable(backend, "early", budget, where)
