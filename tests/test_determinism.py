@@ -5,8 +5,9 @@ from __future__ import annotations
 from corl_bench.config import resolve_config
 from corl_bench.protocol.driver import load_datasets, run_method
 
-# one evaluation episode on one env: determinism does not depend on how much is evaluated
-SHORT = ["run.steps_per_task=30", "run.eval_every=15", "run.eval_episodes=1", "run.num_envs=1"]
+# one evaluation episode on one env at each task's end: determinism does not depend on how
+# much is evaluated (an evaluation is most of a smoke run's time)
+SHORT = ["run.steps_per_task=30", "run.eval_every=0", "run.eval_episodes=1", "run.num_envs=1"]
 
 
 def _run(cw3, ids, data, path, method="finetune", seed=0):

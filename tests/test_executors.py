@@ -18,8 +18,8 @@ import pytest
 from corl_bench.cli import main
 from corl_bench.errors import UsageError
 
-# one evaluation episode on one env: byte equality and failure isolation do not depend on how
-# much each job evaluates
+# one evaluation episode on one env, of the tasks seen so far: byte equality and failure
+# isolation do not depend on how much each job evaluates (evaluation is most of its time)
 ARGS = [
     "--seq",
     "cw3",
@@ -32,6 +32,8 @@ ARGS = [
     "run.eval_episodes=1",
     "--set",
     "run.num_envs=1",
+    "--set",
+    "run.eval_unseen=false",
 ]
 FILES = ("matrix.csv", "curves.csv")
 

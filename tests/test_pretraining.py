@@ -238,10 +238,12 @@ def test_corl_bench_run_pretrains_from_the_runs_config_and_its_jobs_load_it(
             "learner.hidden=8",
             "--set",
             "run.steps_per_task=2",
-            "--set",  # one evaluation episode on one env: what is checked is the backbone
-            "run.eval_episodes=1",
+            "--set",  # one evaluation episode on one env, of seen tasks: what is checked is
+            "run.eval_episodes=1",  # the backbone
             "--set",
             "run.num_envs=1",
+            "--set",
+            "run.eval_unseen=false",
             "--out",
             str(out),
             "--no-progress",

@@ -10,7 +10,9 @@ import time
 
 import pytest
 
-# one evaluation episode on one env: the resume restores what was evaluated, whatever its size
+# one evaluation episode on one env, at each task's end only: the resume restores what was
+# evaluated, whatever its size (the checkpoints are per task, so a mid-task point adds nothing
+# the end-of-task one does not show; an evaluation is most of a smoke run's time)
 ARGS = [
     "--seq",
     "cw3",
@@ -24,7 +26,7 @@ ARGS = [
     "--set",
     "run.steps_per_task=150",
     "--set",
-    "run.eval_every=50",
+    "run.eval_every=0",
     "--set",
     "run.eval_episodes=1",
     "--set",
