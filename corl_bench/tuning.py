@@ -520,8 +520,11 @@ def export_tuned(
 ) -> Path:
     """Write the best trial's values into the card's ``tuned:`` section (the rest of the
     card, comments included, is left as written)."""
+    from optuna.trial import TrialState
+
     best = study.best_trial
     budget = study.user_attrs.get("budget", {})
+    states = [t.state for t in study.get_trials(deepcopy=False)]
     entry = {
         f"{method}@{sequence_name}": {
             "values": dict(best.params),
@@ -530,6 +533,9 @@ def export_tuned(
             "trial": best.number,
             "objective": float(best.value),
             "trials": budget.get("trials"),
+            # of the counted trials, how many ran every task and how many the pruner cut
+            "complete_trials": states.count(TrialState.COMPLETE),
+            "pruned_trials": states.count(TrialState.PRUNED),
             "preset": budget.get("preset"),
             "tuning_seeds": budget.get("tuning_seeds"),
             "workers": budget.get("workers", 1),

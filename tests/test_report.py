@@ -381,6 +381,19 @@ def test_fairness_block(tmp_path):
     ]
     assert "12,345" in table.rows[0]
     assert table.references[0][:2] == ["separate", "default"]  # references in their own block
+    # a study whose pruner cut trials says how many of its budget ran every task
+    for seed in (0, 1):
+        _write_run(
+            tmp_path,
+            "finetune",
+            seed,
+            FINETUNE_LAST[seed],
+            OWN_SCORES[("finetune", seed)],
+            False,
+            tuned={**tuned, "complete_trials": 12, "pruned_trials": 8},
+        )
+    table = fairness_table(build_fairness(load_experiment(tmp_path)), SEQUENCE)
+    assert table.rows[0][1] == "tuned (study ft-cw3, 20 trials (12 run in full, 8 pruned) at smoke)"
 
 
 def test_fairness_says_whether_the_tuning_budget_was_one(tmp_path):

@@ -56,6 +56,10 @@ def test_same_seed_sequentially_gives_the_same_best_parameters(
     entry = yaml.safe_load(text)["tuned"]["finetune@cw3"]
     assert entry["values"] == first.best_params and entry["trial"] == first.best_trial.number
     assert entry["trials"] == FAST and entry["preset"] == "smoke" and entry["tuning_seeds"]
+    states = [t.state.name for t in first.trials]
+    assert entry["complete_trials"] == states.count("COMPLETE") and entry["pruned_trials"] == (
+        states.count("PRUNED")
+    )
     from corl_bench.sequences import get_sequence
 
     tuned = resolve_config("finetune", get_sequence("cw3"), "smoke", tuned=True, cards_dir=cards)

@@ -217,6 +217,7 @@ def _tuning(config: dict) -> dict:
         "tuned": bool(values),
         "tuned_keys": ",".join(sorted(values)),
         "trials": tuned.get("trials"),
+        "pruned_trials": tuned.get("pruned_trials"),
         "study": tuned.get("study"),
         "tuning_preset": tuned.get("preset"),
         "tuning_budget": tuning_budget(tuned) if values else None,
