@@ -1,6 +1,10 @@
 """Optuna studies over a method's search space, with an equal, recorded budget.
 
-- Sampler: TPE seeded with ``--seed``; trials run sequentially are reproducible.
+- Sampler: TPE, seeded per draw from ``--seed`` and the draw's index (the trials counted
+  before it; :func:`draw_seed`), so trials run sequentially are reproducible, a study
+  stopped and resumed draws what an uninterrupted one draws (a trial killed with its
+  process is retried with its own parameters), and a resumed study never repeats its first
+  draws, as a sampler seeded once per process would.
 - Objective: average performance after the last task, on tuning seeds disjoint from the
   evaluation seeds (``seeding.TUNING_SEED_OFFSET + k``), minus ``forgetting_penalty`` x
   forgetting when asked (documented in the study's user attributes).
@@ -44,6 +48,52 @@ DEFAULT_STORAGE_DIR = Path("results") / "tuning"
 # trials of a study. Studies begun before this record (2 start-up trials) resume only if no
 # trial of theirs was pruned before five had completed: the two pruners differ only there.
 PRUNER = {"kind": "median", "n_startup_trials": 5, "n_warmup_steps": 1}
+# How the sampler is seeded, recorded in each study (``sampler``). Studies begun before this
+# record had one sampler seeded once per process: resumed, they drew their first trials'
+# parameters again (ewc-bc and replay-bc on d4rl-m repeated 2 and 4 of them), so such a study
+# is only exported, never continued.
+SAMPLER = {"kind": "tpe", "seeding": "per-draw"}
+
+
+def draw_seed(sampler_seed: int, index: int, attempt: int = 0) -> int:
+    """The TPE sampler's seed for draw ``index`` of a study (the trials counted before it),
+    ``attempt`` the number of earlier trials at that index that failed by themselves."""
+    return int(np.random.SeedSequence([sampler_seed, index, attempt]).generate_state(1)[0])
+
+
+def next_draw(study) -> tuple[int, int]:
+    """``(index, attempt)`` of the study's next draw: index = its completed and pruned
+    trials; attempt = its trials at that index that failed by themselves (a crashed run: the
+    next attempt draws anew). A trial killed with its process (``interrupted``) is not an
+    attempt: its retry draws the same parameters."""
+    from optuna.trial import TrialState
+
+    trials = study.get_trials(deepcopy=False)
+    index = sum(t.state in (TrialState.COMPLETE, TrialState.PRUNED) for t in trials)
+    attempt = sum(
+        t.state == TrialState.FAIL
+        and not t.user_attrs.get("interrupted")
+        and (t.user_attrs.get("draw") or [None])[0] == index
+        for t in trials
+    )
+    return index, attempt
+
+
+def _optimize(study, objective, n_trials: int, sampler_seed: int) -> None:
+    """``n_trials`` trials, each sampled by a TPE sampler seeded for its draw."""
+    import optuna
+
+    def drawn(draw):
+        def run(trial):
+            trial.set_user_attr("draw", list(draw))
+            return objective(trial)
+
+        return run
+
+    for _ in range(n_trials):
+        draw = next_draw(study)
+        study.sampler = optuna.samplers.TPESampler(seed=draw_seed(sampler_seed, *draw))
+        study.optimize(drawn(draw), n_trials=1, catch=(RuntimeError,))
 
 
 def tunable_methods() -> list[str]:
@@ -273,7 +323,7 @@ def _worker(spec: dict, worker: int, trials: int) -> None:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study, _ = open_study(spec["study"], spec["storage"], spec["seed"] + worker)
-    study.optimize(_objective(spec), n_trials=trials, catch=(RuntimeError,))
+    _optimize(study, _objective(spec), trials, spec["seed"] + worker)
 
 
 def tune(
@@ -342,6 +392,15 @@ def tune(
     )
     study, where = open_study(study_name, storage, seed)
     fail_stale_trials(study)
+    if study.user_attrs.get("sampler") != SAMPLER:
+        if study.trials and _counted(study) < trials:
+            raise UsageError(
+                f"study '{study_name}' in {where} was begun with a sampler seeded once per "
+                "process, which draws its first trials again when resumed; move it aside or "
+                "name another --study"
+            )
+        if not study.trials:
+            study.set_user_attr("sampler", SAMPLER)
     study.set_user_attr("pruner", PRUNER)
     study.set_user_attr(
         "budget",
@@ -373,7 +432,7 @@ def tune(
     }
     remaining = max(0, trials - _counted(study))
     if workers == 1 or remaining <= 1:
-        study.optimize(_objective(spec), n_trials=remaining, catch=(RuntimeError,))
+        _optimize(study, _objective(spec), remaining, seed)
         return study, where
     import multiprocessing
 

@@ -395,3 +395,68 @@ def test_a_study_pruned_by_the_older_pruner_is_not_resumed(tmp_path, monkeypatch
     backend, where = older_study("early", 2)  # the current pruner would not have cut it
     with pytest.raises(UsageError, match=r"pruned trials \[2\] with an older pruner"):
         check_resumable(backend, "early", budget, where)
+
+
+def test_a_resumed_study_draws_what_an_uninterrupted_one_draws(tmp_path, monkeypatch):
+    """Each draw's sampler is seeded by the draw's index: a trial killed with its process is
+    retried with its own parameters, the study then goes on as if it had never stopped, and
+    no resumed study draws its first trials again (a sampler seeded once per process did)."""
+    import optuna
+    from optuna.trial import TrialState
+
+    from corl_bench.tuning import _optimize, draw_seed, next_draw, open_study
+
+    monkeypatch.chdir(tmp_path)
+
+    def objective(trial):
+        return trial.suggest_float("x", 0.0, 1.0) + trial.suggest_float("y", 1e-5, 1e-3, log=True)
+
+    def params(study):
+        return [t.params for t in study.trials if t.state.name == "COMPLETE"]
+
+    whole, _ = open_study("whole", None, 0)
+    _optimize(whole, objective, 5, sampler_seed=5)
+    assert len({tuple(p.values()) for p in params(whole)}) == 5
+
+    stopped, _ = open_study("stopped", None, 0)
+    _optimize(stopped, objective, 2, sampler_seed=5)
+    # the process dies inside the third trial; the next tune marks it failed and interrupted
+    draw = next_draw(stopped)
+    stopped.sampler = optuna.samplers.TPESampler(seed=draw_seed(5, *draw))
+    interrupted = stopped.ask()
+    interrupted.set_user_attr("draw", list(draw))
+    objective(interrupted)
+    stopped._storage.set_trial_user_attr(interrupted._trial_id, "interrupted", True)
+    stopped._storage.set_trial_state_values(interrupted._trial_id, state=TrialState.FAIL)
+    _optimize(stopped, objective, 3, sampler_seed=5)  # the resume
+    assert stopped.trials[3].params == stopped.trials[2].params  # retried with its own draw
+    assert params(stopped) == params(whole)
+
+    # a trial that fails by itself (a crashed run) is not retried with the same parameters
+    crashed, _ = open_study("crashed", None, 0)
+    _optimize(crashed, objective, 2, sampler_seed=5)
+
+    def crash(trial):
+        objective(trial)
+        raise RuntimeError("the run crashed")
+
+    _optimize(crashed, crash, 1, sampler_seed=5)
+    _optimize(crashed, objective, 1, sampler_seed=5)
+    assert [t.state.name for t in crashed.trials] == ["COMPLETE", "COMPLETE", "FAIL", "COMPLETE"]
+    assert crashed.trials[3].params != crashed.trials[2].params
+    assert crashed.trials[3].user_attrs["draw"] == [2, 1]
+
+
+def test_a_study_of_the_once_seeded_sampler_is_exported_but_never_continued(tmp_path, monkeypatch):
+    import optuna
+
+    from corl_bench.tuning import storage_for
+
+    monkeypatch.chdir(tmp_path)
+    backend, _ = storage_for(None, "old")
+    old = optuna.create_study(study_name="old", storage=backend, direction="maximize")
+    old.tell(old.ask(), 0.5)  # begun before the sampler was recorded
+    with pytest.raises(UsageError, match="seeded once per process"):
+        tune("finetune", "cw3", 2, study_name="old", fixed=CHEAP)
+    study, _ = tune("finetune", "cw3", 1, study_name="old", fixed=CHEAP)  # complete: exportable
+    assert len(study.trials) == 1

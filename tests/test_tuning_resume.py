@@ -65,3 +65,5 @@ def test_an_interrupted_study_resumes_and_completes_its_budget(tmp_path, cw3_smo
     states = [t.state.name for t in trials]
     assert states == ["FAIL", "COMPLETE", "COMPLETE"], states
     assert trials[0].user_attrs["interrupted"] is True
+    assert trials[1].params == trials[0].params  # the killed trial retried with its own draw
+    assert trials[2].params != trials[0].params  # and the study goes on, drawing anew
