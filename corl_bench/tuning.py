@@ -79,7 +79,7 @@ def next_draw(study) -> tuple[int, int]:
     return index, attempt
 
 
-def _optimize(study, objective, n_trials: int, sampler_seed: int) -> None:
+def run_trials(study, objective, n_trials: int, sampler_seed: int) -> None:
     """``n_trials`` trials, each sampled by a TPE sampler seeded for its draw."""
     import optuna
 
@@ -323,7 +323,7 @@ def _worker(spec: dict, worker: int, trials: int) -> None:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study, _ = open_study(spec["study"], spec["storage"], spec["seed"] + worker)
-    _optimize(study, _objective(spec), trials, spec["seed"] + worker)
+    run_trials(study, _objective(spec), trials, spec["seed"] + worker)
 
 
 def tune(
@@ -432,7 +432,7 @@ def tune(
     }
     remaining = max(0, trials - _counted(study))
     if workers == 1 or remaining <= 1:
-        _optimize(study, _objective(spec), remaining, seed)
+        run_trials(study, _objective(spec), remaining, seed)
         return study, where
     import multiprocessing
 

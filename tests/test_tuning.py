@@ -404,7 +404,7 @@ def test_a_resumed_study_draws_what_an_uninterrupted_one_draws(tmp_path, monkeyp
     import optuna
     from optuna.trial import TrialState
 
-    from corl_bench.tuning import _optimize, draw_seed, next_draw, open_study
+    from corl_bench.tuning import draw_seed, next_draw, open_study, run_trials
 
     monkeypatch.chdir(tmp_path)
 
@@ -415,11 +415,11 @@ def test_a_resumed_study_draws_what_an_uninterrupted_one_draws(tmp_path, monkeyp
         return [t.params for t in study.trials if t.state.name == "COMPLETE"]
 
     whole, _ = open_study("whole", None, 0)
-    _optimize(whole, objective, 5, sampler_seed=5)
+    run_trials(whole, objective, 5, sampler_seed=5)
     assert len({tuple(p.values()) for p in params(whole)}) == 5
 
     stopped, _ = open_study("stopped", None, 0)
-    _optimize(stopped, objective, 2, sampler_seed=5)
+    run_trials(stopped, objective, 2, sampler_seed=5)
     # the process dies inside the third trial; the next tune marks it failed and interrupted
     draw = next_draw(stopped)
     stopped.sampler = optuna.samplers.TPESampler(seed=draw_seed(5, *draw))
@@ -428,20 +428,20 @@ def test_a_resumed_study_draws_what_an_uninterrupted_one_draws(tmp_path, monkeyp
     objective(interrupted)
     stopped._storage.set_trial_user_attr(interrupted._trial_id, "interrupted", True)
     stopped._storage.set_trial_state_values(interrupted._trial_id, state=TrialState.FAIL)
-    _optimize(stopped, objective, 3, sampler_seed=5)  # the resume
+    run_trials(stopped, objective, 3, sampler_seed=5)  # the resume
     assert stopped.trials[3].params == stopped.trials[2].params  # retried with its own draw
     assert params(stopped) == params(whole)
 
     # a trial that fails by itself (a crashed run) is not retried with the same parameters
     crashed, _ = open_study("crashed", None, 0)
-    _optimize(crashed, objective, 2, sampler_seed=5)
+    run_trials(crashed, objective, 2, sampler_seed=5)
 
     def crash(trial):
         objective(trial)
         raise RuntimeError("the run crashed")
 
-    _optimize(crashed, crash, 1, sampler_seed=5)
-    _optimize(crashed, objective, 1, sampler_seed=5)
+    run_trials(crashed, crash, 1, sampler_seed=5)
+    run_trials(crashed, objective, 1, sampler_seed=5)
     assert [t.state.name for t in crashed.trials] == ["COMPLETE", "COMPLETE", "FAIL", "COMPLETE"]
     assert crashed.trials[3].params != crashed.trials[2].params
     assert crashed.trials[3].user_attrs["draw"] == [2, 1]
