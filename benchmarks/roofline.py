@@ -3,7 +3,7 @@
 Each case builds one call as the harness runs it (an update: loss, backward, optimizer
 step and EMA bookkeeping; an action generation: one batched ``predict`` / ``sample``) at
 the size the quick preset trains (and the paper size for the diffuser), with d4rl-m's
-padded shapes (17 state, 6 action dims, 3 tasks; DT on Continual World's 39 / 4).
+padded shapes (17 state, 6 action dims, 3 tasks).
 
 ``flops(call)``: the matrix FLOPs of one call by ``torch.utils.flop_counter.FlopCounterMode``
 (matrix products, convolutions, attention; elementwise work is not counted, so the
@@ -80,19 +80,20 @@ def _diffuser(size: str):
 
 
 def _dt(part: str):
+    """l2m's Decision Transformer as the quick preset trains it on d4rl-m (its card's quick
+    learner settings and batch, the sequence's padded widths)."""
     from corl_bench.methods.learners.dt import DecisionTransformerLearner
 
-    obs, act, context = 39, 4, 5
+    config = _config("l2m")["learner"]
+    context = int(config["context"])
     torch.manual_seed(0)
-    learner = DecisionTransformerLearner(
-        obs, act, 10, {"layers": 2, "hidden": 128, "heads": 4, "context": context}
-    )
-    rows = ENVS if part == "act" else 256
+    learner = DecisionTransformerLearner(OBS, ACT, TASKS, config)
+    rows = ENVS if part == "act" else int(config["batch_size"])
     g = torch.Generator().manual_seed(0)
     segment = {
-        "observations": torch.randn(rows, context, obs, generator=g),
-        "actions": torch.rand(rows, context, act, generator=g) * 2 - 1,
-        "action_mask": torch.ones(rows, context, act),
+        "observations": torch.randn(rows, context, OBS, generator=g),
+        "actions": torch.rand(rows, context, ACT, generator=g) * 2 - 1,
+        "action_mask": torch.ones(rows, context, ACT),
         "rewards": torch.rand(rows, context, generator=g),
         "returns_to_go": torch.rand(rows, context, generator=g) * 1000,
         "timesteps": torch.arange(context).repeat(rows, 1),
@@ -102,7 +103,7 @@ def _dt(part: str):
     if part == "act":
         learner.eval()
         return lambda: learner.predict_segment(segment)
-    return _optimizer_step(learner.parameters(), lambda: learner.loss(segment), 1e-4)
+    return _optimizer_step(learner.parameters(), lambda: learner.loss(segment), float(config["lr"]))
 
 
 def _generator(which: str):
