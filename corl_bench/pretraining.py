@@ -297,7 +297,7 @@ def pretrain(
     ``log`` (a ``corl_bench.progress.ProgressLog``): a line at the start and the end, and one
     (rate-limited) per 500 steps with the loss, the time elapsed and an estimate of the rest."""
     from corl_bench.data import store
-    from corl_bench.data.builders import build_task_dataset, task_dataset_id
+    from corl_bench.data.builders import build_logged, task_dataset_id
     from corl_bench.data.sources import load_source
     from corl_bench.methods.catalog import create_method
     from corl_bench.protocol.guard import TaskData
@@ -332,13 +332,19 @@ def pretrain(
             always=True,
         )
     datasets = []
+    missing = [
+        t
+        for t in pretraining.tasks
+        if not store.exists(task_dataset_id(t, t.quality or "expert", run))
+    ]
     for task in tqdm(
         pretraining.tasks, desc=f"pre-training data [{source}]", unit="task", disable=not progress
     ):
         quality = task.quality or "expert"
         dataset = task_dataset_id(task, quality, run)
-        if not store.exists(dataset):
-            build_task_dataset(task, quality, run, progress=False)
+        if task in missing:  # a line before and after each build, as run's data set-up logs
+            which = f"{missing.index(task) + 1}/{len(missing)}"
+            build_logged(task, quality, run, False, log, which)
         datasets.append(load_source(dataset, task))
     if pretraining.max_obs_dim > sequence.max_obs_dim:
         raise UsageError(

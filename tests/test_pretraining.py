@@ -220,6 +220,18 @@ def test_corl_bench_run_pretrains_from_the_runs_config_and_its_jobs_load_it(
         return real(*args, **{**kwargs, "limit": 2})
 
     monkeypatch.setattr(pretraining, "pretrain", limited)
+    from corl_bench.config import resolve_config
+    from corl_bench.data import store
+    from corl_bench.data.builders import task_dataset_id
+    from corl_bench.sequences import get_sequence
+
+    cw3 = get_sequence("cw3")
+    size = resolve_config("l2m", cw3, "smoke")["run"]
+    to_build = [
+        t.name
+        for t in pretraining.pretraining_sequence("mt40", cw3, 2).tasks
+        if not store.exists(task_dataset_id(t, t.quality or "expert", size))
+    ]
     out = tmp_path / "exp"
     code = main(
         [
@@ -270,6 +282,14 @@ def test_corl_bench_run_pretrains_from_the_runs_config_and_its_jobs_load_it(
     end = next(i for i, line in enumerate(lines) if "pre-train l2m end: " in line)
     job = next(i for i, line in enumerate(lines) if "l2m seed0 start:" in line)
     assert start < min(steps, default=end) and max(steps, default=start) < end < job, lines
+    # and each pre-training dataset it has to build gets a line before and after, as run's do
+    built = [
+        line.split("data build ", 1)[1].split(" ")[0]
+        for line in lines[start:end]
+        if "data build " in line
+    ]
+    assert built == to_build, lines
+    assert sum("data built " in line for line in lines[start:end]) == len(to_build)
     assert Path(path).name in lines[end]
 
 

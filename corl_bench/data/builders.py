@@ -205,6 +205,27 @@ def build_sequence_data(
     return list(ensure_sequence_data(sequence, quality, size, progress, force).values())
 
 
+def build_logged(
+    task: TaskSpec, quality: str, size: dict, progress: bool, log=None, which: str = ""
+) -> str:
+    """:func:`build_task_dataset` with one ``log`` line before the build and one after it
+    (``log``: a ``corl_bench.progress.ProgressLog``; ``which``: e.g. "2/3")."""
+    started = time.monotonic()
+    if log is not None:
+        log.line(
+            f"data build {task.name} [{quality}]{f' ({which})' if which else ''}: "
+            f"{task_dataset_id(task, quality, size)}",
+            always=True,
+        )
+    dataset = build_task_dataset(task, quality, size, progress)
+    if log is not None:
+        log.line(
+            f"data built {task.name} [{quality}] in {format_duration(time.monotonic() - started)}",
+            always=True,
+        )
+    return dataset
+
+
 def ensure_sequence_data(
     sequence: SequenceSpec,
     quality: str | None,
@@ -240,21 +261,8 @@ def ensure_sequence_data(
     )
     for task in distinct.values():
         if task in missing:
-            started = time.monotonic()
-            if log is not None:
-                which = f"{missing.index(task) + 1}/{len(missing)}"
-                log.line(
-                    f"data build {task.name} [{quality}] ({which}): "
-                    f"{task_dataset_id(task, quality, size)}",
-                    always=True,
-                )
-            build_task_dataset(task, quality, size, progress)
-            if log is not None:
-                log.line(
-                    f"data built {task.name} [{quality}] in "
-                    f"{format_duration(time.monotonic() - started)}",
-                    always=True,
-                )
+            which = f"{missing.index(task) + 1}/{len(missing)}"
+            build_logged(task, quality, size, progress, log, which)
             bar.update(1)
         ids[task.name] = task_dataset_id(task, quality, size)
     bar.close()
