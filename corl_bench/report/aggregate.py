@@ -217,6 +217,7 @@ def _tuning(config: dict) -> dict:
         "tuned": bool(values),
         "tuned_keys": ",".join(sorted(values)),
         "trials": tuned.get("trials"),
+        "complete_trials": tuned.get("complete_trials"),
         "pruned_trials": tuned.get("pruned_trials"),
         "study": tuned.get("study"),
         "tuning_preset": tuned.get("preset"),

@@ -198,7 +198,8 @@ def _configuration(row) -> str:
     trials, pruned = row.get("trials"), row.get("pruned_trials")
     budget = f", {int(trials)} trials" if trials is not None and np.isfinite(float(trials)) else ""
     if budget and pruned is not None and np.isfinite(float(pruned)) and int(pruned) > 0:
-        budget += f" ({int(trials) - int(pruned)} run in full, {int(pruned)} pruned)"
+        full = int(row["complete_trials"])
+        budget += f" ({full} run in full, {int(pruned)} pruned)"
     preset = f" at {row['tuning_preset']}" if isinstance(row.get("tuning_preset"), str) else ""
     return f"tuned (study {row.get('study')}{budget}{preset})"
 
