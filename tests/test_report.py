@@ -354,7 +354,8 @@ def test_fairness_block(tmp_path):
         "trials": 20,
         "preset": "smoke",
     }
-    for seed in (0, 1):
+
+    def write_finetune(seed, tuned, **extra):
         _write_run(
             tmp_path,
             "finetune",
@@ -363,8 +364,11 @@ def test_fairness_block(tmp_path):
             OWN_SCORES[("finetune", seed)],
             False,
             tuned=tuned,
-            parameters=12345,
+            **extra,
         )
+
+    for seed in (0, 1):
+        write_finetune(seed, tuned, parameters=12345)
         _write_run(tmp_path, "separate", seed, SEPARATE_LAST, OWN_SCORES[("separate", seed)], True)
     fairness = build_fairness(load_experiment(tmp_path))
     ft = _row(fairness, "finetune")
@@ -383,15 +387,7 @@ def test_fairness_block(tmp_path):
     assert table.references[0][:2] == ["separate", "default"]  # references in their own block
     # a study whose pruner cut trials says how many of its budget ran every task
     for seed in (0, 1):
-        _write_run(
-            tmp_path,
-            "finetune",
-            seed,
-            FINETUNE_LAST[seed],
-            OWN_SCORES[("finetune", seed)],
-            False,
-            tuned={**tuned, "complete_trials": 12, "pruned_trials": 8},
-        )
+        write_finetune(seed, {**tuned, "complete_trials": 12, "pruned_trials": 8})
     table = fairness_table(build_fairness(load_experiment(tmp_path)), SEQUENCE)
     assert table.rows[0][1] == "tuned (study ft-cw3, 20 trials (12 run in full, 8 pruned) at smoke)"
 
