@@ -225,13 +225,16 @@ def test_corl_bench_run_pretrains_from_the_runs_config_and_its_jobs_load_it(
     from corl_bench.data.builders import task_dataset_id
     from corl_bench.sequences import get_sequence
 
+    # 3 episodes per task, a size no other test builds: the pre-training's datasets are
+    # always built here, whichever tests ran before in this process
     cw3 = get_sequence("cw3")
-    size = resolve_config("l2m", cw3, "smoke")["run"]
+    size = resolve_config("l2m", cw3, "smoke", ["run.dataset_episodes=3"])["run"]
     to_build = [
         t.name
         for t in pretraining.pretraining_sequence("mt40", cw3, 2).tasks
         if not store.exists(task_dataset_id(t, t.quality or "expert", size))
     ]
+    assert len(to_build) == 2
     out = tmp_path / "exp"
     code = main(
         [
@@ -256,6 +259,8 @@ def test_corl_bench_run_pretrains_from_the_runs_config_and_its_jobs_load_it(
             "run.num_envs=1",
             "--set",
             "run.eval_unseen=false",
+            "--set",
+            "run.dataset_episodes=3",
             "--out",
             str(out),
             "--no-progress",
