@@ -83,7 +83,7 @@ def _build_parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         metavar="N",
-        help="run up to N jobs at once (local processes)",
+        help="run up to N jobs at once (local processes); the set-up builds N datasets at once",
     )
     run.add_argument("--executor", default="local", help="local | ray")
     run.add_argument(
@@ -167,6 +167,9 @@ def _build_parser() -> argparse.ArgumentParser:
     pretrain.add_argument(
         "--limit", type=int, default=None, help="use only the first N pre-training tasks"
     )
+    pretrain.add_argument(
+        "--jobs", type=int, default=1, metavar="N", help="build up to N missing datasets at once"
+    )
     pretrain.add_argument("--no-progress", action="store_true")
     pretrain.add_argument(
         "--quiet",
@@ -244,6 +247,9 @@ def _build_parser() -> argparse.ArgumentParser:
         help="transitions per task, MuJoCo (overrides the preset)",
     )
     build.add_argument("--force", action="store_true", help="rebuild even if present")
+    build.add_argument(
+        "--jobs", type=int, default=1, metavar="N", help="build up to N datasets at once"
+    )
     build.add_argument("--no-progress", action="store_true", help="no progress bars")
     train = data_commands.add_parser(
         "train-behavior", help="train (or resume) a SAC behavior policy"
@@ -471,7 +477,12 @@ def _cmd_data(args) -> int:
         if args.transitions:
             size["dataset_transitions"] = args.transitions
         for dataset in build_sequence_data(
-            sequence, args.quality, size, force=args.force, progress=_progress(args)
+            sequence,
+            args.quality,
+            size,
+            force=args.force,
+            progress=_progress(args),
+            workers=args.jobs,
         ):
             meta = store.info(dataset)
             success = (
@@ -587,6 +598,7 @@ def _cmd_pretrain(args) -> int:
         progress=_progress(args),
         limit=args.limit,
         log=ProgressLog() if _log_lines(args) else None,
+        workers=args.jobs,
     )
     print(f"backbone: {path}")
     return 0

@@ -155,6 +155,7 @@ def last_position(path: Path) -> dict:
 
 class Executor:
     name = "executor"
+    workers = 1  # local processes at once; the run's set-up builds its datasets as many at once
 
     def run(
         self, jobs: list[Job], context: JobContext, datasets=None, on_task_end=None

@@ -196,7 +196,13 @@ def execute(
     # the set-up (data build, backbone pre-training) is long work too: its own plain lines
     setup_log = ProgressLog() if log_lines else None
     dataset_ids = ensure_sequence_data(
-        plan.sequence, first["quality"], first, progress, sources=sources, log=setup_log
+        plan.sequence,
+        first["quality"],
+        first,
+        progress,
+        sources=sources,
+        log=setup_log,
+        workers=executor.workers,
     )
     datasets = load_datasets(
         plan.sequence,
@@ -212,7 +218,13 @@ def execute(
         config,
     ) in plan.configs.items():  # run pre-trains what it lacks, before the jobs copy the configs
         resolve_backbone(
-            name, config, plan.sequence, config["provenance"]["preset"], progress, setup_log
+            name,
+            config,
+            plan.sequence,
+            config["provenance"]["preset"],
+            progress,
+            setup_log,
+            executor.workers,
         )
     jobs = plan_jobs(plan)
     if resume:

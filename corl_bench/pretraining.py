@@ -291,13 +291,15 @@ def pretrain(
     limit: int | None = None,
     config: dict | None = None,
     log=None,
+    workers: int = 1,
 ) -> Path:
     """Train ``method``'s learner jointly on the source's tasks; cache and return the backbone.
     ``config``: the run's resolved config (else resolved from ``preset`` and ``assignments``).
     ``log`` (a ``corl_bench.progress.ProgressLog``): a line at the start and the end, and one
-    (rate-limited) per 500 steps with the loss, the time elapsed and an estimate of the rest."""
+    (rate-limited) per 500 steps with the loss, the time elapsed and an estimate of the rest.
+    ``workers``: how many of its missing datasets are built at once."""
     from corl_bench.data import store
-    from corl_bench.data.builders import build_logged, task_dataset_id
+    from corl_bench.data.builders import build_missing, task_dataset_id
     from corl_bench.data.sources import load_source
     from corl_bench.methods.catalog import create_method
     from corl_bench.protocol.guard import TaskData
@@ -333,19 +335,14 @@ def pretrain(
         )
     datasets = []
     missing = [
-        t
+        (t, t.quality or "expert")
         for t in pretraining.tasks
         if not store.exists(task_dataset_id(t, t.quality or "expert", run))
     ]
-    for task in tqdm(
-        pretraining.tasks, desc=f"pre-training data [{source}]", unit="task", disable=not progress
-    ):
-        quality = task.quality or "expert"
-        dataset = task_dataset_id(task, quality, run)
-        if task in missing:  # a line before and after each build, as run's data set-up logs
-            which = f"{missing.index(task) + 1}/{len(missing)}"
-            build_logged(task, quality, run, False, log, which)
-        datasets.append(load_source(dataset, task))
+    # a line before and after each build, as run's data set-up logs
+    build_missing(missing, run, progress, log, workers, desc=f"pre-training data [{source}]")
+    for task in pretraining.tasks:
+        datasets.append(load_source(task_dataset_id(task, task.quality or "expert", run), task))
     if pretraining.max_obs_dim > sequence.max_obs_dim:
         raise UsageError(
             f"pre-training tasks have {pretraining.max_obs_dim}-d states, wider than "
@@ -451,17 +448,27 @@ def resolve_backbone(
     preset: str,
     progress: bool = True,
     log=None,
+    workers: int = 1,
 ) -> None:
     """Point a ``backbone: pretrained`` config at its cached backbone, pre-training it from
-    this very config (the run's ``--set`` assignments included) if absent (``log``: as
-    :func:`pretrain`)."""
+    this very config (the run's ``--set`` assignments included) if absent (``log`` and
+    ``workers``: as :func:`pretrain`)."""
     strategy = config.get("strategy", {})
     if strategy.get("backbone") != "pretrained" or strategy.get("backbone_path"):
         return
     source = strategy.get("pretrain_source") or default_source(sequence)
     path = backbone_file(method, source, config, sequence)
     if not path.exists():
-        path = pretrain(method, source, sequence, preset, progress=progress, config=config, log=log)
+        path = pretrain(
+            method,
+            source,
+            sequence,
+            preset,
+            progress=progress,
+            config=config,
+            log=log,
+            workers=workers,
+        )
     strategy["backbone_path"] = str(path)
     config.setdefault("provenance", {})["backbone"] = json.loads(
         path.with_suffix(".json").read_text()

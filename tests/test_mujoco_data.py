@@ -191,3 +191,41 @@ def test_a_dataset_of_replaced_snapshots_is_rebuilt(behavior_root, tmp_path, mon
     assert reason and levels["medium"] in reason
     monkeypatch.setattr(mujoco_builder, "behavior_root", lambda: behavior_root)
     assert builders._stale(hopper, dataset, progress=False)
+
+
+def test_datasets_built_at_once_equal_those_built_one_after_the_other(tmp_path, monkeypatch):
+    """``--jobs 2`` builds two datasets at once in spawned processes: the same arrays as one
+    after the other in this process, and a line before and after each build."""
+    import io
+    import re
+
+    from corl_bench.data.builders import ensure_sequence_data
+    from corl_bench.progress import ProgressLog
+
+    sequence = get_sequence("d4rl-m")
+    size = {"dataset_transitions": 300, "dataset_episodes": 1}
+    built, lines = {}, {}
+    for workers in (1, 2):
+        monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / f"workers{workers}"))
+        stream = io.StringIO()
+        ids = ensure_sequence_data(
+            sequence, "medium", size, progress=False, log=ProgressLog(stream), workers=workers
+        )
+        built[workers] = {name: store.load(dataset) for name, dataset in ids.items()}
+        lines[workers] = stream.getvalue().splitlines()
+    assert built[1].keys() == built[2].keys() == {t.name for t in sequence.tasks}
+    for name, one in built[1].items():
+        other = built[2][name]
+        for field in ("observations", "actions", "rewards", "next_observations", "terminals"):
+            assert np.array_equal(getattr(one, field), getattr(other, field)), (name, field)
+    for workers, log in lines.items():
+        starts = [line for line in log if "] data build " in line]
+        ends = [line for line in log if "] data built " in line]
+        assert sorted(re.search(r"\((\d)/3\)", line)[1] for line in starts) == ["1", "2", "3"]
+        assert len(ends) == 3, (workers, log)
+        for task in sequence.tasks:  # each build's end comes after its start
+            start = next(i for i, line in enumerate(log) if f"data build {task.name} " in line)
+            end = next(i for i, line in enumerate(log) if f"data built {task.name} " in line)
+            assert start < end, (workers, log)
+    # two at once: the second build starts before the first has ended
+    assert "data build " in lines[2][1], lines[2]

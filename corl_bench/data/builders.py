@@ -17,7 +17,7 @@ from tqdm import tqdm
 from corl_bench import __version__
 from corl_bench.data import store
 from corl_bench.envs import make_env
-from corl_bench.errors import unknown_choice
+from corl_bench.errors import UsageError, unknown_choice
 from corl_bench.progress import format_duration
 from corl_bench.seeding import data_episode_seed
 from corl_bench.sequences import SequenceSpec, TaskSpec
@@ -200,30 +200,13 @@ def build_sequence_data(
     size: dict,
     force: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> list[str]:
-    """Build each distinct task's dataset that is missing (all of them with ``force``)."""
-    return list(ensure_sequence_data(sequence, quality, size, progress, force).values())
-
-
-def build_logged(
-    task: TaskSpec, quality: str, size: dict, progress: bool, log=None, which: str = ""
-) -> str:
-    """:func:`build_task_dataset` with one ``log`` line before the build and one after it
-    (``log``: a ``corl_bench.progress.ProgressLog``; ``which``: e.g. "2/3")."""
-    started = time.monotonic()
-    if log is not None:
-        log.line(
-            f"data build {task.name} [{quality}]{f' ({which})' if which else ''}: "
-            f"{task_dataset_id(task, quality, size)}",
-            always=True,
-        )
-    dataset = build_task_dataset(task, quality, size, progress)
-    if log is not None:
-        log.line(
-            f"data built {task.name} [{quality}] in {format_duration(time.monotonic() - started)}",
-            always=True,
-        )
-    return dataset
+    """Build each distinct task's dataset that is missing (all of them with ``force``),
+    up to ``workers`` at once."""
+    return list(
+        ensure_sequence_data(sequence, quality, size, progress, force, workers=workers).values()
+    )
 
 
 def ensure_sequence_data(
@@ -234,11 +217,13 @@ def ensure_sequence_data(
     force: bool = False,
     sources: dict[str, str | None] | None = None,
     log=None,
+    workers: int = 1,
 ) -> dict[str, str]:
     """Source per task name: the task's named source (sequences.yaml or ``--set
     data.sources.TASK=...``) or our built dataset, building whatever is missing.
     ``size`` holds ``dataset_episodes`` (Meta-World) and ``dataset_transitions`` (MuJoCo).
-    ``log`` (a ``corl_bench.progress.ProgressLog``): one line before and after each build."""
+    ``log`` (a ``corl_bench.progress.ProgressLog``): one line before and after each build;
+    ``workers``: how many datasets are built at once (:func:`build_missing`)."""
     sequence.require_available()
     quality = quality or default_quality(sequence)
     sources = {t.name: t.source for t in sequence.tasks} | {
@@ -253,17 +238,109 @@ def ensure_sequence_data(
         or not store.exists(task_dataset_id(t, quality, size))
         or _stale(t, task_dataset_id(t, quality, size), progress)
     ]
-    bar = tqdm(
-        total=len(missing),
+    build_missing(
+        [(t, quality) for t in missing],
+        size,
+        progress,
+        log,
+        workers,
         desc=f"datasets {sequence.name} [{quality}]",
-        unit="task",
-        disable=not progress or not missing,
     )
     for task in distinct.values():
-        if task in missing:
-            which = f"{missing.index(task) + 1}/{len(missing)}"
-            build_logged(task, quality, size, progress, log, which)
-            bar.update(1)
         ids[task.name] = task_dataset_id(task, quality, size)
-    bar.close()
     return {task.name: ids[task.name] for task in sequence.tasks}
+
+
+def _start_line(task: TaskSpec, quality: str, size: dict, which: str) -> str:
+    return (
+        f"data build {task.name} [{quality}]{f' ({which})' if which else ''}: "
+        f"{task_dataset_id(task, quality, size)}"
+    )
+
+
+def _done_line(task: TaskSpec, quality: str, seconds: float) -> str:
+    return f"data built {task.name} [{quality}] in {format_duration(seconds)}"
+
+
+def build_logged(
+    task: TaskSpec, quality: str, size: dict, progress: bool, log=None, which: str = ""
+) -> str:
+    """:func:`build_task_dataset` with one ``log`` line before the build and one after it
+    (``log``: a ``corl_bench.progress.ProgressLog``; ``which``: e.g. "2/3")."""
+    started = time.monotonic()
+    if log is not None:
+        log.line(_start_line(task, quality, size, which), always=True)
+    dataset = build_task_dataset(task, quality, size, progress)
+    if log is not None:
+        log.line(_done_line(task, quality, time.monotonic() - started), always=True)
+    return dataset
+
+
+def _build_in_worker(task: TaskSpec, quality: str, size: dict, threads: int) -> str:
+    """A spawned process's build (no progress bar: several would share one terminal)."""
+    from corl_bench.threads import set_torch_threads
+
+    set_torch_threads(threads, interop=True)
+    return build_task_dataset(task, quality, size, progress=False)
+
+
+def build_missing(
+    builds: list[tuple[TaskSpec, str]],
+    size: dict,
+    progress: bool = True,
+    log=None,
+    workers: int = 1,
+    desc: str = "datasets",
+) -> None:
+    """Build each ``(task, quality)`` dataset of ``builds``, with a ``log`` line before and
+    after each (:func:`build_logged`). With ``workers`` > 1, up to that many are built at
+    once, each in its own spawned process with the torch threads a job worker gets
+    (``CORL_BENCH_THREADS``, else 1): a build is a single-core rollout, so on a 2-core
+    machine two datasets take about the time of one. A dataset is a pure function of its
+    task, quality and size (its seeds are derived from them), so its bytes do not depend on
+    the process or the order it was built in. A failed build raises its error once the
+    builds already under way have finished (each is written atomically, so none is left
+    half-written); the ones not yet begun are not started."""
+    if workers < 1:
+        raise UsageError(f"--jobs must be at least 1, got {workers}")
+    bar = tqdm(total=len(builds), desc=desc, unit="task", disable=not progress or not builds)
+    count = len(builds)
+    if workers == 1 or count < 2:
+        for number, (task, quality) in enumerate(builds, start=1):
+            build_logged(task, quality, size, progress, log, f"{number}/{count}")
+            bar.update(1)
+        bar.close()
+        return
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    from corl_bench.threads import torch_threads
+
+    waiting = list(enumerate(builds, start=1))
+    running: dict = {}
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, count), mp_context=spawn) as pool:
+
+        def start_next() -> None:
+            number, (task, quality) = waiting.pop(0)
+            if log is not None:
+                log.line(_start_line(task, quality, size, f"{number}/{count}"), always=True)
+            future = pool.submit(_build_in_worker, task, quality, size, torch_threads())
+            running[future] = (task, quality, time.monotonic())
+
+        try:
+            while waiting and len(running) < min(workers, count):
+                start_next()
+            while running:
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    task, quality, started = running.pop(future)
+                    future.result()  # a failed build raises here
+                    if log is not None:
+                        log.line(_done_line(task, quality, time.monotonic() - started), always=True)
+                    bar.update(1)
+                    if waiting:
+                        start_next()
+        finally:
+            waiting.clear()
+            bar.close()
