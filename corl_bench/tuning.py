@@ -24,6 +24,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import re
 import socket
 from pathlib import Path
@@ -247,22 +248,33 @@ def _study_name(method: str, sequence_name: str, preset: str, seed: int) -> str:
 
 
 def open_study(study_name: str, storage: str | None, sampler_seed: int):
-    """The study ``study_name`` in ``storage`` (created, or loaded where it exists), maximizing
-    with a seeded TPE sampler; returns it and where it is stored."""
+    """The study ``study_name`` in ``storage`` (loaded where it exists, else created),
+    maximizing with a seeded TPE sampler; returns it and where it is stored. Loading writes
+    nothing: a journal grows only by what a tuning does (``create_study(load_if_exists=True)``
+    would append a creation record to it at every resume)."""
     import optuna
 
     backend, where = storage_for(storage, study_name)
-    study = optuna.create_study(
-        study_name=study_name,
-        storage=backend,
-        direction="maximize",
-        load_if_exists=True,
-        sampler=optuna.samplers.TPESampler(seed=sampler_seed),
-        pruner=optuna.pruners.MedianPruner(
+    options = {
+        "study_name": study_name,
+        "storage": backend,
+        "sampler": optuna.samplers.TPESampler(seed=sampler_seed),
+        "pruner": optuna.pruners.MedianPruner(
             n_startup_trials=PRUNER["n_startup_trials"], n_warmup_steps=PRUNER["n_warmup_steps"]
         ),
-    )
+    }
+    try:
+        study = optuna.load_study(**options)
+    except KeyError:  # not there yet (a worker beside this one may be creating it too)
+        study = optuna.create_study(direction="maximize", load_if_exists=True, **options)
     return study, where
+
+
+def set_attr(study, key: str, value) -> None:
+    """Record ``value`` under ``key`` in the study unless it is recorded there already (as
+    JSON compares it), so resuming a study with the same options leaves its storage as it is."""
+    if study.user_attrs.get(key) != json.loads(json.dumps(value)):
+        study.set_user_attr(key, value)
 
 
 def _objective(spec: dict):
@@ -400,9 +412,10 @@ def tune(
                 "name another --study"
             )
         if not study.trials:
-            study.set_user_attr("sampler", SAMPLER)
-    study.set_user_attr("pruner", PRUNER)
-    study.set_user_attr(
+            set_attr(study, "sampler", SAMPLER)
+    set_attr(study, "pruner", PRUNER)
+    set_attr(
+        study,
         "budget",
         {
             "trials": trials,

@@ -44,9 +44,11 @@ def test_same_seed_sequentially_gives_the_same_best_parameters(
     assert len(first.trials) == FAST
     assert first.best_params == second.best_params and first.best_value == second.best_value
     assert (tmp_path / "results" / "tuning" / "a.journal").exists()
-    # resumable: asking again for the same number of trials runs none
+    # resumable: asking again for the same number of trials runs none, and writes nothing
+    journal = (tmp_path / "results" / "tuning" / "a.journal").read_bytes()
     again, _ = _study(tmp_path, "a")
     assert len(again.trials) == FAST
+    assert (tmp_path / "results" / "tuning" / "a.journal").read_bytes() == journal
 
     cards = tmp_path / "cards"
     shutil.copytree(CARDS_DIR, cards)
