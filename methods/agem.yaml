@@ -31,3 +31,24 @@ search_space:
 deviations:
   - "reference batch = the learner's batch (1:1), Continual World's ratio (episodic batch 128 beside SAC's 128); CW's absolute 128 beside the diffuser's 32 would be 4:1, and every update after task 0 computes its reference gradient on that batch (job wall of `corl-bench run --methods agem --seq d4rl-m --preset quick --seeds 0`, one core, compute.json: 1357 s with --set strategy.reference_batch_size=128 against 1019 s at 1:1). The A-GEM paper's code draws far more (facebookresearch/agem, replicate_results_iclr19.sh: batch 10, EPS_MEM_BATCH_SIZE 256 in its scripts); --set strategy.reference_batch_size=N restores any fixed size"
   - "no critic: CW's A-GEM runs (--regularize_critic=True) project the critic's gradient together with the actor's; the learners here have only the policy"
+tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
+  agem-bc@d4rl-m:
+    complete_trials: 10
+    corl_bench: 0.1.0
+    date: '2026-12-17'
+    fixed: []
+    forgetting_penalty: 0.0
+    objective: 0.2163352938462292
+    param_budget: null
+    preset: quick
+    pruned_trials: 0
+    storage: results/tuning/agem-bc-d4rl-m-quick-s0.journal
+    study: agem-bc-d4rl-m-quick-s0
+    trial: 5
+    trials: 10
+    tuning_seeds:
+    - 10000
+    values:
+      learner.lr: 0.0006032942364042932
+      strategy.samples_per_task: 1000
+    workers: 1

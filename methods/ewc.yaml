@@ -37,11 +37,32 @@ variants:                       # named variants: <name>-bc (MLP learner), <name
 search_space:                   # Optuna ranges (fairness issue): two decades either side of CW's 1e4, in the units of this Fisher
   strategy.coefficient: {type: float, low: 100.0, high: 1.0e+6, log: true}
   learner.lr: {type: float, low: 1.0e-4, high: 1.0e-3, log: true}
-# tuned: the ewc-bc@d4rl-m values tuned on 2026-12-13 (coefficient 19.2, lr 1.2e-4) were
-# removed: they weighted the old batch-mean squared loss gradient, roughly batch-size x
-# 1 / 0.089^2 smaller than this Fisher, so `--tuned` would apply a wrong-unit coefficient.
+# tuned: the study below ran with this Fisher; the values of 2026-12-13 (coefficient 19.2,
+# lr 1.2e-4) weighted the old batch-mean squared loss gradient, roughly batch-size x 1 / 0.089^2
+# smaller, and were dropped (the older studies: results/tuning/superseded/, see results/README.md)
 deviations:
   - "the learner's output distribution: the BC learner (-bc) is deterministic (MSE), so its action is read as the mean of a Gaussian of fixed std 0.089 (CW's target_output_std, the per-dimension std CW's entropy tuning holds its SAC policy at): Fisher = sum over action dims of (d mu / d theta)^2 / 0.089^2 per example, CW's (grad mu^2 + 2 grad sigma^2) / sigma^2 without the std term (no learned std); with that std the coefficient is in CW's units"
   - "the diffuser learner's outputs are its U-Net's epsilon for the window noised at one random diffusion step (the inpainted first state left out) and its inverse dynamics' action, both unit-variance Gaussians (its losses); their Fisher is estimated from one sample y ~ model per example, (d log p(y | x) / d theta)^2, an unbiased estimate of the same sum CW computes exactly, because the exact per-output Jacobian of H x obs_dim + act_dim outputs is that many backward passes per example"
   - "no critic: the learners have no Q-function, so CW's regularize_critic (false in its paper runs) has nothing to act on"
   - "the diffuser learner's optimizer is rebuilt at each task (its optimizer_reset); CW zeroes Adam's moments and keeps its step count, as the -bc variant does"
+tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
+  ewc-bc@d4rl-m:
+    complete_trials: 10
+    corl_bench: 0.1.0
+    date: '2026-12-17'
+    fixed: []
+    forgetting_penalty: 0.0
+    objective: 0.2104607777058742
+    param_budget: null
+    preset: quick
+    pruned_trials: 0
+    storage: results/tuning/ewc-bc-d4rl-m-quick-s0.journal
+    study: ewc-bc-d4rl-m-quick-s0
+    trial: 1
+    trials: 10
+    tuning_seeds:
+    - 10000
+    values:
+      learner.lr: 0.00023023220424638716
+      strategy.coefficient: 781433.8178122926
+    workers: 1

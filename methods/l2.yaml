@@ -31,9 +31,30 @@ variants:                       # named variants: <name>-bc (MLP learner), <name
 search_space:                   # Optuna ranges (fairness issue): around CW's coefficient
   strategy.coefficient: {type: float, low: 100.0, high: 1.0e+6, log: true}
   learner.lr: {type: float, low: 1.0e-4, high: 1.0e-3, log: true}
-# tuned: the l2-bc@d4rl-m values tuned on 2026-12-13 (study l2-bc-d4rl-m-quick-s0: coefficient
-# 1.5e5, lr 3.4e-4) were removed: that study ran when the -bc learner had one shared head with
-# a task one-hot (conditioning: onehot); with CW's per-task heads (conditioning: heads) the
-# penalty covers the shared core only, so those values tuned another model. The grid re-tunes.
+# tuned: the study below ran with CW's per-task heads (the penalty on the shared core only);
+# the study of 2026-12-13 tuned the one-head learner with a task one-hot (its journal:
+# results/tuning/superseded/l2-bc-d4rl-m-quick-s0.journal). Both draw the same seeded
+# parameters from this space, so the same draw (coefficient 1.5e5, lr 3.4e-4) won both.
 deviations:
   - "the diffuser learner's optimizer is rebuilt at each task (its optimizer_reset); CW zeroes Adam's moments and keeps its step count, as the -bc variant does"
+tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
+  l2-bc@d4rl-m:
+    complete_trials: 10
+    corl_bench: 0.1.0
+    date: '2026-12-17'
+    fixed: []
+    forgetting_penalty: 0.0
+    objective: 0.22400458582813496
+    param_budget: null
+    preset: quick
+    pruned_trials: 0
+    storage: results/tuning/l2-bc-d4rl-m-quick-s0.journal
+    study: l2-bc-d4rl-m-quick-s0
+    trial: 5
+    trials: 10
+    tuning_seeds:
+    - 10000
+    values:
+      learner.lr: 0.00033798304921413416
+      strategy.coefficient: 146858.8598920083
+    workers: 1

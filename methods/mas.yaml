@@ -38,3 +38,24 @@ deviations:
   - "the network's output f(x): the BC learner's squashed action (CW: ||mu||^2 + ||log_std||^2 of its Gaussian policy; the BC learner has no std); the diffuser learner's U-Net epsilon for the window noised at one random diffusion step (the inpainted first state left out) and its inverse dynamics' action, concatenated"
   - "no critic: the learners have no Q-function, so CW's regularize_critic (false in its paper runs) has nothing to act on"
   - "the diffuser learner's optimizer is rebuilt at each task (its optimizer_reset); CW zeroes Adam's moments and keeps its step count, as the -bc variant does"
+tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
+  mas-bc@d4rl-m:
+    complete_trials: 10
+    corl_bench: 0.1.0
+    date: '2026-12-17'
+    fixed: []
+    forgetting_penalty: 0.0
+    objective: 0.24778511472873932
+    param_budget: null
+    preset: quick
+    pruned_trials: 0
+    storage: results/tuning/mas-bc-d4rl-m-quick-s0.journal
+    study: mas-bc-d4rl-m-quick-s0
+    trial: 7
+    trials: 10
+    tuning_seeds:
+    - 10000
+    values:
+      learner.lr: 0.00012221634728708963
+      strategy.coefficient: 192.373050965465
+    workers: 1

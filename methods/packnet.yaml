@@ -34,3 +34,24 @@ deviations:
   - "gradient clipping at norm 2e-5 (CW's PackNet runs) only with the MLP learner (-bc), whose Adam has Keras' epsilon 1e-7 as CW's; the diffuser learner keeps CoD's none (the value was chosen for CW's SAC, not for a diffusion loss)"
   - "the diffuser learner: the EMA U-Net mirrors the online U-Net's ownership (restored after every update); its optimizer is rebuilt at each task (its optimizer_reset), where CW zeroes Adam's moments and keeps its step count, as the -bc variant does"
   - "no critic: the learners have no Q-function, so CW's regularize_critic (false in its PackNet runs) has nothing to act on"
+tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
+  packnet-bc@d4rl-m:
+    complete_trials: 9
+    corl_bench: 0.1.0
+    date: '2026-12-17'
+    fixed: []
+    forgetting_penalty: 0.0
+    objective: 0.5043259565519603
+    param_budget: null
+    preset: quick
+    pruned_trials: 1
+    storage: results/tuning/packnet-bc-d4rl-m-quick-s0.journal
+    study: packnet-bc-d4rl-m-quick-s0
+    trial: 1
+    trials: 10
+    tuning_seeds:
+    - 10000
+    values:
+      learner.lr: 0.0003506575410186655
+      strategy.retrain_ratio: 0.18082901282149316
+    workers: 1

@@ -32,3 +32,24 @@ search_space:
   learner.lr: {type: float, low: 1.0e-4, high: 1.0e-3, log: true}
 deviations:
   - "a bounded rehearsal baseline, not CW's perfect memory: each finished task offers samples_per_task (2,000) of its rows to a 10,000-row reservoir and half of each batch is replayed (DGR's share), where CW's upper bound keeps every transition (reservoir of 2e7) and draws each batch of 512 uniformly from all tasks seen"
+tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
+  replay-bc@d4rl-m:
+    complete_trials: 10
+    corl_bench: 0.1.0
+    date: '2026-12-17'
+    fixed: []
+    forgetting_penalty: 0.0
+    objective: 0.38168304394303226
+    param_budget: null
+    preset: quick
+    pruned_trials: 0
+    storage: results/tuning/replay-bc-d4rl-m-quick-s0.journal
+    study: replay-bc-d4rl-m-quick-s0
+    trial: 9
+    trials: 10
+    tuning_seeds:
+    - 10000
+    values:
+      learner.lr: 0.00012941574319470713
+      strategy.replay_ratio: 0.666458095425259
+    workers: 1
