@@ -65,6 +65,13 @@ presets:
           learner.lr: 6.0e-4,       # 2000 updates per task: L2M's 1e-4 assumes 1M pre-training steps (see deviations)
           strategy.pretrain_lr: 6.0e-4,         # run.pretrain_steps is 5000 at quick: the rate at which a from-scratch DT learns in 2000 (see deviations)
           strategy.pretrain_warmup_steps: 20}   # L2M's warm-up is 0.4% of its 1M steps (4000); the same share of quick's 5000
+# Why the DT scores low at quick from scratch: it has not fitted its task's actions yet. On
+# HalfCheetah, seed 0 (`python benchmarks/scripts/action_fit.py --task halfcheetah`: mean absolute
+# action error on 1024 fixed samples, teacher-forced), the quick DT is at 0.517 / 0.443 / 0.365
+# after 500 / 1000 / 2000 updates, the BC learner at 0.200 / 0.173 / 0.156 (0.285 after 100).
+# Neither a higher rate nor no dropout closes that (`--learners dt --points 250,500 --set
+# learner.lr=1.5e-3`: 0.475 at 500; `--set learner.dropout=0.0`: 0.479), so quick keeps L2M's
+# dropout and this rate, and the DT's route to its tasks is the pre-trained backbone L2M assumes.
 deviations:
   - "backbone first-task: without pre-training data the backbone is trained on the first task and then frozen; L2M pre-trains it for 1M steps on tasks outside the sequence"
   - "--task-agnostic with per-task target returns (d4rl-*): the method gets no task id, so each sample is conditioned on the target of its matched modulator (the target of the task that selected that modulator most; a modulator no task trained falls back to the highest target); L2M's evaluation knows the environment and sets its target from it even when it picks modulators by key matching"
