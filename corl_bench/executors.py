@@ -175,9 +175,10 @@ def worker_threads() -> int:
     return torch_threads()
 
 
-def _exit_with(parent: int) -> None:
+def exit_with_parent(parent: int) -> None:
     """A worker whose command was killed (``kill -9`` leaves its children running) stops
-    too, so that a ``--resume`` never races an orphan writing the same files."""
+    too, so that a ``--resume`` never races an orphan writing the same files (a job's, or a
+    dataset being built: ``corl_bench.data.builders.build_missing``)."""
     import threading
     import time
 
@@ -191,7 +192,7 @@ def _exit_with(parent: int) -> None:
 
 def _worker_main(job: Job, context: JobContext, threads: int, connection, parent: int) -> None:
     """Entry point of a spawned job process: run the job, send its outcome back."""
-    _exit_with(parent)
+    exit_with_parent(parent)
     os.environ[THREADS_ENV] = str(threads)
     set_torch_threads(threads, interop=True)
     outcome = run_job(job, context)

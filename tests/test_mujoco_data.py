@@ -229,3 +229,65 @@ def test_datasets_built_at_once_equal_those_built_one_after_the_other(tmp_path, 
             assert start < end, (workers, log)
     # two at once: the second build starts before the first has ended
     assert "data build " in lines[2][1], lines[2]
+
+
+def _children(parent: int) -> list[int]:
+    """The live processes whose parent is ``parent`` (Linux: from /proc)."""
+    from pathlib import Path
+
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == parent and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.subprocess
+def test_killing_a_parallel_build_stops_its_build_processes(tmp_path):
+    """``kill -9`` of a ``data build --jobs 2`` leaves no build process behind to race a
+    rebuild of the same dataset (a build cut short has no sidecar, so it counts as absent)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari")}
+    command = [sys.executable, "-m", "corl_bench.cli", "data", "build", "--seq", "d4rl-m"]
+    process = subprocess.Popen(
+        [*command, "--transitions", "200000", "--jobs", "2", "--no-progress"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 120
+    while len(_children(process.pid)) < 2 and time.time() < deadline:
+        time.sleep(0.1)
+    children = _children(process.pid)
+    assert len(children) >= 2, "the builds never ran at once"
+    time.sleep(2)  # under way: imported, the watch started
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=30)
+    deadline = time.time() + 30
+    while any(_alive(pid) for pid in children) and time.time() < deadline:
+        time.sleep(0.2)
+    alive = [pid for pid in children if _alive(pid)]
+    assert not alive, f"build processes {alive} outlived their command"
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as handle:  # a zombie is dead too
+            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -7,6 +7,7 @@ every dataset's metadata (see datasets/README.md for the levels and the rates me
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 import warnings
@@ -276,11 +277,19 @@ def build_logged(
     return dataset
 
 
-def _build_in_worker(task: TaskSpec, quality: str, size: dict, threads: int) -> str:
-    """A spawned process's build (no progress bar: several would share one terminal)."""
+def _start_build_worker(threads: int, parent: int) -> None:
+    """A spawned build process's set-up: the torch threads a job worker gets, and a stop if
+    the command that started it dies, as a job worker does (a dataset is complete only once
+    its sidecar is written, so a build cut short counts as absent)."""
+    from corl_bench.executors import exit_with_parent
     from corl_bench.threads import set_torch_threads
 
+    exit_with_parent(parent)
     set_torch_threads(threads, interop=True)
+
+
+def _build_in_worker(task: TaskSpec, quality: str, size: dict) -> str:
+    """A spawned process's build (no progress bar: several would share one terminal)."""
     return build_task_dataset(task, quality, size, progress=False)
 
 
@@ -295,8 +304,8 @@ def build_missing(
     """Build each ``(task, quality)`` dataset of ``builds``, with a ``log`` line before and
     after each (:func:`build_logged`). With ``workers`` > 1, up to that many are built at
     once, each in its own spawned process with the torch threads a job worker gets
-    (``CORL_BENCH_THREADS``, else 1): a build is a single-core rollout, so on a 2-core
-    machine two datasets take about the time of one. A dataset is a pure function of its
+    (``CORL_BENCH_THREADS``, else 1): a build is a single-core rollout, so one build leaves
+    the other cores of the machine idle. A dataset is a pure function of its
     task, quality and size (its seeds are derived from them), so its bytes do not depend on
     the process or the order it was built in. A failed build raises its error once the
     builds already under way have finished (each is written atomically, so none is left
@@ -319,13 +328,18 @@ def build_missing(
     waiting = list(enumerate(builds, start=1))
     running: dict = {}
     spawn = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, count), mp_context=spawn) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(workers, count),
+        mp_context=spawn,
+        initializer=_start_build_worker,
+        initargs=(torch_threads(), os.getpid()),
+    ) as pool:
 
         def start_next() -> None:
             number, (task, quality) = waiting.pop(0)
             if log is not None:
                 log.line(_start_line(task, quality, size, f"{number}/{count}"), always=True)
-            future = pool.submit(_build_in_worker, task, quality, size, torch_threads())
+            future = pool.submit(_build_in_worker, task, quality, size)
             running[future] = (task, quality, time.monotonic())
 
         try:
