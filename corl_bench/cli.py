@@ -251,6 +251,11 @@ def _build_parser() -> argparse.ArgumentParser:
         "--jobs", type=int, default=1, metavar="N", help="build up to N datasets at once"
     )
     build.add_argument("--no-progress", action="store_true", help="no progress bars")
+    build.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress lines on a stderr that is not a terminal (logs, batch jobs)",
+    )
     train = data_commands.add_parser(
         "train-behavior", help="train (or resume) a SAC behavior policy"
     )
@@ -476,6 +481,8 @@ def _cmd_data(args) -> int:
             size["dataset_episodes"] = args.episodes
         if args.transitions:
             size["dataset_transitions"] = args.transitions
+        from corl_bench.progress import ProgressLog
+
         for dataset in build_sequence_data(
             sequence,
             args.quality,
@@ -483,6 +490,7 @@ def _cmd_data(args) -> int:
             force=args.force,
             progress=_progress(args),
             workers=args.jobs,
+            log=ProgressLog() if _log_lines(args) else None,
         ):
             meta = store.info(dataset)
             success = (

@@ -130,6 +130,21 @@ def test_the_set_up_logs_each_dataset_it_builds(tmp_path, capsys, cw3_smoke_data
     )
 
 
+def test_data_build_logs_each_dataset_it_builds_and_quiet_silences_it(capsys, cw3_smoke_data):
+    """``corl-bench data build`` in a batch job is minutes of work too: a line before and
+    after each build, as run's set-up writes them; ``--quiet`` silences them."""
+    build = ["data", "build", "--seq", "cw3", "--episodes", "1", "--force"]
+    assert main(build) == 0
+    lines = [
+        line for line in capsys.readouterr().err.splitlines() if line.startswith("[corl-bench ")
+    ]
+    starts = [line for line in lines if "] data build " in line]
+    assert [re.search(r"\((\d)/3\)", line)[1] for line in starts] == ["1", "2", "3"], lines
+    assert len([line for line in lines if "] data built " in line]) == 3, lines
+    assert main([*build, "--quiet"]) == 0
+    assert "[corl-bench " not in capsys.readouterr().err
+
+
 def test_quiet_silences_the_log_lines(tmp_path, capsys, monkeypatch, cw3_smoke_data):
     monkeypatch.setattr(progress, "DEFAULT_INTERVAL_S", 0.0)
     assert main(["run", *ARGS, "--out", str(tmp_path / "exp"), "--quiet"]) == 0

@@ -202,11 +202,14 @@ def build_sequence_data(
     force: bool = False,
     progress: bool = True,
     workers: int = 1,
+    log=None,
 ) -> list[str]:
     """Build each distinct task's dataset that is missing (all of them with ``force``),
-    up to ``workers`` at once."""
+    up to ``workers`` at once (``log``: a line before and after each build)."""
     return list(
-        ensure_sequence_data(sequence, quality, size, progress, force, workers=workers).values()
+        ensure_sequence_data(
+            sequence, quality, size, progress, force, log=log, workers=workers
+        ).values()
     )
 
 
