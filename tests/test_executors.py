@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 import pytest
+from processes import alive as _alive
 
 from corl_bench.cli import main
 from corl_bench.errors import UsageError
@@ -142,15 +143,6 @@ def test_a_killed_worker_fails_its_job_only_and_resume_reruns_it(tmp_path, seque
     assert [j["wall_time_s"] for j in summary["jobs"]] == walls
     assert summary["job_wall_time_s"] == round(sum(walls), 1)
     assert 0 < summary["setup_s"] < summary["wall_time_s"]
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    with open(f"/proc/{pid}/stat") as handle:  # a zombie is dead too
-        return handle.read().split()[2] != "Z"
 
 
 @pytest.mark.subprocess

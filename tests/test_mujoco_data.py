@@ -7,6 +7,9 @@ import json
 import numpy as np
 import pytest
 import torch
+from processes import HAS_PROC
+from processes import alive as _alive
+from processes import children as _children
 
 from corl_bench.data import store
 from corl_bench.data.behavior import SNAPSHOT_FORMAT, BehaviorActor, load_behavior_policy
@@ -231,23 +234,9 @@ def test_datasets_built_at_once_equal_those_built_one_after_the_other(tmp_path, 
     assert "data build " in lines[2][1], lines[2]
 
 
-def _children(parent: int) -> list[int]:
-    """The live processes whose parent is ``parent`` (Linux: from /proc)."""
-    from pathlib import Path
-
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == parent and fields[0] != "Z":
-            found.append(int(stat.parent.name))
-    return found
-
-
 @pytest.mark.subprocess
-def test_killing_a_parallel_build_stops_its_build_processes(tmp_path):
+@pytest.mark.skipif(not HAS_PROC, reason="reads the process table from /proc")
+def test_killing_a_parallel_build_stops_its_build_processes(tmp_path, monkeypatch):
     """``kill -9`` of a ``data build --jobs 2`` leaves no build process behind to race a
     rebuild of the same dataset (a build cut short has no sidecar, so it counts as absent)."""
     import os
@@ -267,9 +256,9 @@ def test_killing_a_parallel_build_stops_its_build_processes(tmp_path):
     deadline = time.time() + 120
     while len(_children(process.pid)) < 2 and time.time() < deadline:
         time.sleep(0.1)
+    time.sleep(2)  # under way: imported, the watch started
     children = _children(process.pid)
     assert len(children) >= 2, "the builds never ran at once"
-    time.sleep(2)  # under way: imported, the watch started
     process.send_signal(signal.SIGKILL)
     process.wait(timeout=30)
     deadline = time.time() + 30
@@ -277,17 +266,9 @@ def test_killing_a_parallel_build_stops_its_build_processes(tmp_path):
         time.sleep(0.2)
     alive = [pid for pid in children if _alive(pid)]
     assert not alive, f"build processes {alive} outlived their command"
+    # the builds cut short left no dataset that counts as built (no sidecar)
+    from corl_bench.data.builders import task_dataset_id
 
-
-def _alive(pid: int) -> bool:
-    import os
-
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as handle:  # a zombie is dead too
-            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    for task in get_sequence("d4rl-m").tasks:
+        assert not store.exists(task_dataset_id(task, "medium", {"dataset_transitions": 200000}))
