@@ -390,6 +390,11 @@ def test_fairness_block(tmp_path):
         write_finetune(seed, {**tuned, "complete_trials": 12, "pruned_trials": 8})
     table = fairness_table(build_fairness(load_experiment(tmp_path)), SEQUENCE)
     assert table.rows[0][1] == "tuned (study ft-cw3, 20 trials (12 run in full, 8 pruned) at smoke)"
+    # a hand-edited card that gives the pruned trials alone still reports (no KeyError)
+    for seed in (0, 1):
+        write_finetune(seed, {**tuned, "pruned_trials": 8})
+    table = fairness_table(build_fairness(load_experiment(tmp_path)), SEQUENCE)
+    assert table.rows[0][1] == "tuned (study ft-cw3, 20 trials (8 pruned) at smoke)"
 
 
 def test_fairness_says_whether_the_tuning_budget_was_one(tmp_path):

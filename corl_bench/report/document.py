@@ -192,14 +192,22 @@ def improvement_table(improvement: pd.DataFrame, sequence: str) -> Table | None:
     )
 
 
+def _trials(value) -> int | None:
+    """A trial count from a card's tuned block, or None where it is missing or NaN."""
+    if value is None or not np.isfinite(float(value)):
+        return None
+    return int(value)
+
+
 def _configuration(row) -> str:
     if not row.get("tuned"):
         return "default"
     trials, pruned = row.get("trials"), row.get("pruned_trials")
-    budget = f", {int(trials)} trials" if trials is not None and np.isfinite(float(trials)) else ""
-    if budget and pruned is not None and np.isfinite(float(pruned)) and int(pruned) > 0:
-        full = int(row["complete_trials"])
-        budget += f" ({full} run in full, {int(pruned)} pruned)"
+    budget = f", {_trials(trials)} trials" if _trials(trials) is not None else ""
+    if budget and _trials(pruned):
+        full = row.get("complete_trials")  # a hand-edited card may give pruned_trials alone
+        run_in_full = f"{int(full)} run in full, " if _trials(full) is not None else ""
+        budget += f" ({run_in_full}{int(pruned)} pruned)"
     preset = f" at {row['tuning_preset']}" if isinstance(row.get("tuning_preset"), str) else ""
     return f"tuned (study {row.get('study')}{budget}{preset})"
 
