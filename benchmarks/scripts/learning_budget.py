@@ -254,6 +254,33 @@ def _plan_error(method, handle: TaskData, task_index: int) -> dict | None:
     return {"plan_error": rmse, "no_change_error": still}
 
 
+def build_run(name: str, sets: tuple[str, ...], task_name: str, seed: int, budget: int = 0):
+    """One (row, task, seed) run as built before its first update: (method after
+    ``begin_task``, its guarded data handle, the task, the reordered sequence, the run config,
+    the path of its kept state). ``budget`` is its ``run.steps_per_task`` (default: the
+    study's largest point, which every study run uses)."""
+    card, base_sets = LEARNERS[name]
+    budget = budget or max(POINTS)
+    sequence = first_task_sequence(get_sequence(SEQUENCE), task_name)
+    task = sequence.tasks[0]
+    config = resolve_config(
+        card, sequence, PRESET, [*base_sets, *sets, f"run.steps_per_task={budget}"]
+    )
+    # a row with strategy.backbone=pretrained loads (or first pre-trains) the backbone a
+    # run of this config would load, as corl-bench run does before its jobs
+    resolve_backbone(card, config, sequence, PRESET, progress=False)
+    dataset_id = task_dataset_id(
+        task, task.quality or default_quality(sequence), get_preset(PRESET)["run"]
+    )
+    data = store.load(dataset_id)
+    seed_everything(seed)  # as the driver does before it builds a method
+    method = create_method(config, sequence, seed)
+    handle = TaskData([task], [data], phase=0)
+    method.begin_task(task, handle)
+    ckpt = _checkpoint_path(row_key(name, sets), task_name, seed, budget, max(REVISIONS[name]))
+    return method, handle, task, sequence, config["run"], ckpt
+
+
 def run_one(
     name: str,
     sets: tuple[str, ...],
@@ -265,27 +292,10 @@ def run_one(
     log,
 ) -> list[dict]:
     """Train one (row, task, seed) run to max(points), evaluating at each point not in ``done``."""
-    card, base_sets = LEARNERS[name]
     key = row_key(name, sets)
-    sequence = first_task_sequence(get_sequence(SEQUENCE), task_name)
-    task = sequence.tasks[0]
     last = max(points)
     budget = max(max(points), max(POINTS))
-    config = resolve_config(
-        card, sequence, PRESET, [*base_sets, *sets, f"run.steps_per_task={budget}"]
-    )
-    # a row with strategy.backbone=pretrained loads (or first pre-trains) the backbone a
-    # run of this config would load, as corl-bench run does before its jobs
-    resolve_backbone(card, config, sequence, PRESET, progress=False)
-    run = config["run"]
-    dataset_id = task_dataset_id(
-        task, task.quality or default_quality(sequence), get_preset(PRESET)["run"]
-    )
-    data = store.load(dataset_id)
-    seed_everything(seed)  # as the driver does before it builds a method
-    method = create_method(config, sequence, seed)
-    handle = TaskData([task], [data], phase=0)
-    method.begin_task(task, handle)
+    method, handle, task, sequence, run, ckpt = build_run(name, sets, task_name, seed, budget)
     evaluator = Evaluator(
         sequence,
         episodes,
@@ -296,7 +306,6 @@ def run_one(
     # continue from the latest kept state at or below the last point still to do
     updates, train_s = 0, 0.0
     rev = max(REVISIONS[name])
-    ckpt = _checkpoint_path(key, task_name, seed, budget, rev)
     if ckpt.exists():
         state = torch.load(ckpt, weights_only=False)
         if state["updates"] <= last:
@@ -321,7 +330,7 @@ def run_one(
             "row": key,
             "learner": name,
             "revision": rev,
-            "method": card,
+            "method": LEARNERS[name][0],
             "overrides": sorted(sets),
             "task": task_name,
             "seed": seed,
