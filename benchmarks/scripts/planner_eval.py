@@ -16,7 +16,11 @@ on ``--task`` at ``--seed``, saved after ``--updates`` updates), and without tra
   dynamics on the data's true next state and (b) the whole policy (plan, then inverse dynamics
   on the planned next state), each per variant; with ``--bc-updates N`` also (c) the BC
   learner's action error after N updates of training on the same data (trained here, seed
-  ``--seed``).
+  ``--seed``); with ``--dynamics-updates N`` (d) a mean regression of s_t+1 on s_t (an MLP
+  of two 256-wide Mish layers, batch 32, Adam 3e-4, N updates on the same data): its RMSE
+  beside the planner's, per state dimension too, and the inverse dynamics' action error on
+  its predicted next state. A planner whose next state is no worse than the mean regression's
+  has learned what s_t says about s_t+1; the rest is the behaviour's own spread.
 
 A low (b) with a low score says the rollout, not the fit, loses it; (b) far above (a) says the
 planned next state is what misleads the inverse dynamics. Nothing is written; one line per
@@ -84,6 +88,55 @@ def action_errors(learner, batch: dict, task_index: int) -> tuple[float, float]:
     )
 
 
+def dynamics_baseline(method, handle, learner, batch: dict, task_index: int, updates: int):
+    """(d): a mean regression of s_t+1 on s_t against the planner's one-step plan."""
+    states, following = batch["window"][:, 0], batch["window"][:, 1]
+    dim = states.shape[1]
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(dim, 256),
+        torch.nn.Mish(),
+        torch.nn.Linear(256, 256),
+        torch.nn.Mish(),
+        torch.nn.Linear(256, dim),
+    )
+    optimizer = torch.optim.Adam(net.parameters(), lr=3e-4)
+    rng = np.random.default_rng(1)
+    for _ in range(updates):
+        window = method.aligned_batch(handle, rng, 32, 0)["window"]
+        loss = (net(window[:, 0]) - window[:, 1]).square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    task = torch.full((states.shape[0],), task_index, dtype=torch.long)
+    learner.eval()
+    with torch.no_grad():
+        regressed = net(states)
+        plan = learner.plan(states, generator=torch.Generator().manual_seed(0), task=task)[:, 1]
+        actions = learner.label_actions(states, regressed, task=task)
+    valid = batch["action_mask"] > 0
+    error = float((actions - batch["actions"]).abs()[valid].mean())
+
+    def rmse(x):
+        return (x - following).square().mean(0).sqrt()
+
+    real = following.abs().sum(0) > 0  # the task's own dims (padding is 0 in every row)
+    print(
+        f"  mean regression of s' after {updates} updates: RMSE "
+        f"{float(rmse(regressed)[real].square().mean().sqrt()):.4f} (the planner's "
+        f"{float(rmse(plan)[real].square().mean().sqrt()):.4f}, no change "
+        f"{float(rmse(states)[real].square().mean().sqrt()):.4f}); inverse dynamics on it: "
+        f"action error {error:.4f}",
+        flush=True,
+    )
+    for name, values in (
+        ("regression", rmse(regressed)),
+        ("planner", rmse(plan)),
+        ("no change", rmse(states)),
+    ):
+        print(f"    per dim, {name:>10}: " + " ".join(f"{float(v):.3f}" for v in values[real]))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--learner", default="diffuser-pad")
@@ -101,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variant", action="append", default=[])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--bc-updates", type=int, default=0)
+    parser.add_argument("--dynamics-updates", type=int, default=0)
     args = parser.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("CORL_BENCH_THREADS", "1")))
     try:
@@ -151,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
     apply(learner, base)
+    if args.dynamics_updates:
+        dynamics_baseline(method, handle, learner, batch, task.index, args.dynamics_updates)
     if args.bc_updates:
         bc, bc_handle, bc_task, *_ = study.build_run("bc", (), args.task, args.seed)
         bc.train_steps(args.bc_updates)
