@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import action_fit  # noqa: E402
 import learning_budget as study  # noqa: E402
 
 from corl_bench.errors import UsageError  # noqa: E402
@@ -59,7 +60,10 @@ def parse_variant(text: str) -> dict[str, float]:
                 f"--variant: {part!r} is not learner.KEY=VALUE with KEY one of "
                 f"{', '.join(sorted(ACTING))}"
             )
-        out[name] = float(value)
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise UsageError(f"--variant: {part!r}: {value!r} is not a number") from None
     return out
 
 
@@ -212,11 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         bc.train_steps(args.bc_updates)
         bc_learner = bc.strategy.learner_for(bc_task.index)
         fixed = bc.strategy.batch(bc_handle, np.random.default_rng(54321), SAMPLES)
-        bc_learner.eval()
-        with torch.no_grad():
-            predicted = bc_learner(fixed["observations"], fixed["task"])
-        valid = fixed["action_mask"] > 0
-        error = float((predicted - fixed["actions"]).abs()[valid].mean())
+        error = action_fit.action_error(bc_learner, fixed)
         print(f"  bc after {args.bc_updates} updates: action error {error:.4f}", flush=True)
     return 0
 
