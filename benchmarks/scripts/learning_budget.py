@@ -452,7 +452,11 @@ def _against_bc(records: list[dict]) -> list[str]:
         f"A learner's mean score over `bc`'s at the same task and number of updates, on the "
         f"seeds both have (n); the target is {TARGET}x BC within 10,000 updates. The last "
         "column is the first point from which on every measured point reaches it (a budget "
-        "one can choose), or the last point measured when the last one misses it.",
+        "one can choose), or the last point measured when the last one misses it. Where a "
+        "row misses it, why is measured in the learner's card (the padded planner on Hopper: "
+        "[docs/methods/vqcd.md](../docs/methods/vqcd.md"
+        "#why-the-padded-planner-stops-at-030-on-hopper), "
+        "with `benchmarks/scripts/planner_eval.py`).",
         "",
         "| learner | task | " + " | ".join(f"{p:,}" for p in points) + f" | {TARGET}x BC from |",
         "|---|---|" + "---|" * (len(points) + 1),
