@@ -69,3 +69,32 @@ def test_the_against_bc_table_pairs_seeds_and_names_the_first_point_at_the_targe
     }
     assert rows["diffuser-pad"] == "| diffuser-pad | hopper | 0.50 (n=1) | 0.90 (n=1) | 2,000 |"
     assert rows["dt"].endswith("| 0.90 (n=1) | 0.20 (n=1) | not at 2,000 |")
+
+
+def test_a_page_refresh_waits_for_the_other_writer_and_reads_every_record(tmp_path, monkeypatch):
+    """Two study processes each rewrite the page after an evaluation: a refresh waits while
+    another holds the page lock and then reads the records as they are, so a record appended
+    meanwhile is on the page (without the lock it writes at once, without that record)."""
+    import fcntl
+    import json
+    import threading
+
+    monkeypatch.setattr(lb, "RECORDS", tmp_path / "learning-budget" / "records.jsonl")
+    monkeypatch.setattr(lb, "PAGE", tmp_path / "page.md")
+    monkeypatch.setattr(lb, "FIGURE", tmp_path / "page.png")
+    monkeypatch.setattr(lb, "render_figure", lambda records, path: None)
+    lb.RECORDS.parent.mkdir(parents=True)
+    lb.append_record(_record("bc", 0.111, None))
+    with open(lb.RECORDS.parent / ".page.lock", "a") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)  # the other writer, mid-write
+        refresher = threading.Thread(target=lb.refresh_page)
+        refresher.start()
+        refresher.join(timeout=0.5)
+        assert refresher.is_alive()  # it waits for the lock
+        lb.append_record(_record("bc", 0.222, None, seed=1))  # the other's record lands
+    refresher.join(timeout=30)
+    assert not refresher.is_alive()
+    page = lb.PAGE.read_text()
+    assert "0.167 ± 0.078 (n=2)" in page  # bc's mean over both seeds: both records read
+    assert len(lb.RECORDS.read_text().splitlines()) == 2
+    assert json.loads(lb.RECORDS.read_text().splitlines()[1])["score"] == 0.222

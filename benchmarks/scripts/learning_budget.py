@@ -580,6 +580,19 @@ def write_page(records: list[dict]) -> None:
         render_figure(records, FIGURE)
 
 
+def refresh_page() -> None:
+    """The page and figure from every record, one writer at a time. Two study processes
+    (two lanes of one study) each rewrite them after each evaluation; without the lock the
+    later writer could write what it read before the other's record was appended, and the
+    page would lack a record the file holds."""
+    import fcntl  # POSIX, as the harness's process checks are
+
+    RECORDS.parent.mkdir(parents=True, exist_ok=True)
+    with open(RECORDS.parent / ".page.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        write_page(load_records())
+
+
 # ------------------------------------------------------------------------------------------
 # the command
 # ------------------------------------------------------------------------------------------
@@ -636,7 +649,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     try:
         if args.page_only:
-            write_page(load_records())
+            refresh_page()
             return 0
         torch.set_num_threads(int(os.environ.get("CORL_BENCH_THREADS", "1")))
         plan = _plan_from_args(args)
@@ -687,8 +700,8 @@ def main(argv: list[str] | None = None) -> int:
                         lambda line: print(line, flush=True),
                     ):
                         done.add((record["row"], record["task"], record["seed"], record["updates"]))
-                    write_page(load_records())
-        write_page(load_records())
+                    refresh_page()
+        refresh_page()
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
