@@ -44,6 +44,7 @@ import learning_budget as study  # noqa: E402
 
 from corl_bench.errors import UsageError  # noqa: E402
 from corl_bench.protocol.evaluator import Evaluator  # noqa: E402
+from corl_bench.sequences import get_sequence  # noqa: E402
 
 SAMPLES = 1024
 ACTING = {"target_return", "guidance_scale", "ddim_eta", "ddim_stride", "noise_scale"}
@@ -165,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         variants = [{}] + [parse_variant(v) for v in args.variant]
         if args.learner not in study.LEARNERS or args.learner in ("bc", "dt"):
             raise UsageError(f"--learner: {args.learner!r} is not a diffuser row of the study")
+        tasks = get_sequence(study.SEQUENCE).task_names
+        if args.task not in tasks:
+            raise UsageError(f"--task: {args.task} is not a task of d4rl-m ({', '.join(tasks)})")
         sets = tuple(sorted(args.sets))
         built = study.build_run(args.learner, sets, args.task, args.seed)
         method, handle, task, sequence, run, ckpt = built
