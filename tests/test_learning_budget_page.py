@@ -91,10 +91,11 @@ def test_a_page_refresh_waits_for_the_other_writer_and_reads_every_record(tmp_pa
         refresher.start()
         refresher.join(timeout=0.5)
         assert refresher.is_alive()  # it waits for the lock
-        lb.append_record(_record("bc", 0.222, None, seed=1))  # the other's record lands
+        lb.append_record(_record("bc", 0.333, None, seed=1))  # the other's record lands
     refresher.join(timeout=30)
     assert not refresher.is_alive()
     page = lb.PAGE.read_text()
-    assert "0.167 ± 0.078 (n=2)" in page  # bc's mean over both seeds: both records read
+    # bc's mean and std over both seeds (0.222, 0.157: far from a rounding tie on any CPU)
+    assert "0.222 ± 0.157 (n=2)" in page  # both records read
     assert len(lb.RECORDS.read_text().splitlines()) == 2
-    assert json.loads(lb.RECORDS.read_text().splitlines()[1])["score"] == 0.222
+    assert json.loads(lb.RECORDS.read_text().splitlines()[1])["score"] == 0.333
