@@ -97,6 +97,7 @@ def test_an_evaluation_together_scores_as_one_task_after_the_other(cw3, name):
     for by_task, batched in zip(scores[False], scores[True]):
         for a, b in zip(by_task, batched):
             assert a.episodes == b.episodes
+            assert a.lengths == b.lengths == (15, 15, 15)  # each episode's steps, seed order
             assert a.mean_return == pytest.approx(b.mean_return, rel=1e-6, abs=1e-6)
 
 

@@ -50,6 +50,14 @@ SAMPLES = 1024
 ACTING = {"target_return", "guidance_scale", "ddim_eta", "ddim_stride", "noise_scale"}
 
 
+def episode_lengths(lengths) -> str:
+    """'length median 309 (242-1000)': where a Hopper or Walker2d policy falls."""
+    if not len(lengths):
+        return "no episodes"
+    values = np.asarray(lengths)
+    return f"length median {np.median(values):.0f} ({values.min()}-{values.max()})"
+
+
 def parse_variant(text: str) -> dict[str, float]:
     """``learner.target_return=0.7,learner.guidance_scale=1`` -> {"target_return": 0.7, ...}."""
     out = {}
@@ -192,9 +200,9 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{k} {v}" for k, v in sorted(base.items())),
         flush=True,
     )
-    for values in variants:
-        apply(learner, {**base, **values})
-        id_error, policy_error = action_errors(learner, batch, task.index)
+
+    def evaluate(agent, agent_task):
+        """The study's evaluation (its seeds, every episode in one batch of envs)."""
         evaluator = Evaluator(
             sequence,
             args.episodes,
@@ -202,12 +210,20 @@ def main(argv: list[str] | None = None) -> int:
             args.seed,
             reference_scores=run.get("reference_scores"),
         )
+        try:
+            return evaluator.evaluate_task(agent, agent_task)
+        finally:
+            evaluator.close()
+
+    for values in variants:
+        apply(learner, {**base, **values})
+        id_error, policy_error = action_errors(learner, batch, task.index)
         started = time.perf_counter()
-        score = evaluator.evaluate_task(method, task)
-        evaluator.close()
+        score = evaluate(method, task)
         label = ", ".join(f"{k}={v}" for k, v in values.items()) or "as trained"
         print(
-            f"  {label}: score {score.score:.3f} (return {score.mean_return:.0f}), action error "
+            f"  {label}: score {score.score:.3f} (return {score.mean_return:.0f}, "
+            f"{episode_lengths(score.lengths)}), action error "
             f"ID on true s' {id_error:.4f}, policy {policy_error:.4f} "
             f"(eval {time.perf_counter() - started:.0f} s)",
             flush=True,
@@ -221,7 +237,19 @@ def main(argv: list[str] | None = None) -> int:
         bc_learner = bc.strategy.learner_for(bc_task.index)
         fixed = bc.strategy.batch(bc_handle, np.random.default_rng(54321), SAMPLES)
         error = action_fit.action_error(bc_learner, fixed)
-        print(f"  bc after {args.bc_updates} updates: action error {error:.4f}", flush=True)
+        score = evaluate(bc, bc_task)
+        print(
+            f"  bc after {args.bc_updates} updates: score {score.score:.3f} (return "
+            f"{score.mean_return:.0f}, {episode_lengths(score.lengths)}), action error "
+            f"{error:.4f}",
+            flush=True,
+        )
+    data = handle.dataset()
+    ends = data.episode_starts + data.episode_lengths - 1
+    print(
+        f"  the data's {len(ends)} episodes: {episode_lengths(data.episode_lengths)}, "
+        f"{float(np.mean(data.terminals[ends])):.0%} end in a termination"
+    )
     return 0
 
 

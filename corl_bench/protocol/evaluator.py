@@ -39,6 +39,7 @@ class TaskScore:
     mean_return: float
     episodes: int
     normalized: float | None = None  # second value, where the task has one (normalized_score)
+    lengths: tuple[int, ...] = ()  # each episode's steps, in seed order (a fall shows here)
 
 
 def score_episodes(
@@ -164,15 +165,15 @@ class Evaluator:
         return self._score(task, episodes)
 
     def _score(self, task: TaskSpec, episodes) -> TaskScore:
-        returns = np.array([e.episode_return for e in sorted(episodes, key=lambda e: e.seed)])
-        successes = np.array(
-            [e.success for e in sorted(episodes, key=lambda e: e.seed)], dtype=float
-        )
+        ordered = sorted(episodes, key=lambda e: e.seed)
+        returns = np.array([e.episode_return for e in ordered])
+        successes = np.array([e.success for e in ordered], dtype=float)
         return TaskScore(
             score=score_episodes(task, returns, successes, self.references, self.reference_pair),
             mean_return=float(returns.mean()),
             episodes=len(episodes),
             normalized=normalized_score(task, returns, self.references),
+            lengths=tuple(int(e.length) for e in ordered),
         )
 
     @property
