@@ -1,4 +1,5 @@
-"""The learning-budget page: a pure function of its records, current revisions in the tables."""
+"""The learning-budget study: its page a pure function of its records (current revisions in
+the tables, each learner against BC on the same host), and the rule by which it resumes."""
 
 from __future__ import annotations
 
@@ -71,6 +72,41 @@ def test_the_against_bc_table_pairs_seeds_and_names_the_first_point_at_the_targe
     assert rows["dt"].endswith("| 0.90 (n=1) | 0.20 (n=1) | not at 2,000 |")
 
 
+def test_a_learner_is_compared_with_bc_only_on_the_same_hosts_data():
+    """Each host builds its own data: BC's seed 0 on host X (0.6) does not pair with the
+    diffuser's seed 0 on host Y; BC's seed 0 on Y (0.3) does, so the ratio is 0.28 / 0.3."""
+    latest = max(lb.REVISIONS["diffuser-pad"])
+
+    def on(record, machine):
+        return dict(record, machine=f"{machine}, 2 cores, torch threads 1")
+
+    records = [
+        on(_record("bc", 0.3, None), "host Y"),
+        on(_record("diffuser-pad", 0.28, latest), "host Y"),
+        on(_record("bc", 0.6, None), "host X"),  # last: a seed-keyed table would keep it
+    ]
+    rows = [
+        line
+        for line in lb.render_page(records).partition("## Against BC")[2].splitlines()
+        if line.startswith("| diffuser-pad | hopper |")
+    ]
+    assert rows == ["| diffuser-pad | hopper | 0.93 (n=1) | 1,000 |"]
+    assert lb.render_page(records[1:]).count("no BC run to compare") == 1  # X's BC alone
+
+
+def test_the_page_says_which_machine_made_which_records():
+    """Records from two machines: the header labels them A and B (sorted by name) and a
+    table gives, per row and task, each machine's record count and seeds; from one machine
+    the page has no such table."""
+    other = dict(_record("bc", 0.5, None, 2000, seed=1), machine="another machine")
+    records = [_record("bc", 0.4, None, 1000), _record("bc", 0.3, None, 2000), other]
+    page = lb.render_page(records)
+    assert "- machines: A = another machine; B = test machine" in page
+    where = page.partition("## Where the records ran")[2]
+    assert "| bc | A: 1 (1), B: 2 (0) |" in where
+    assert "## Where the records ran" not in lb.render_page(records[:2])
+
+
 def test_a_page_refresh_waits_for_the_other_writer_and_reads_every_record(tmp_path, monkeypatch):
     """Two study processes each rewrite the page after an evaluation: a refresh waits while
     another holds the page lock and then reads the records as they are, so a record appended
@@ -99,3 +135,68 @@ def test_a_page_refresh_waits_for_the_other_writer_and_reads_every_record(tmp_pa
     assert "0.222 ± 0.157 (n=2)" in page  # both records read
     assert len(lb.RECORDS.read_text().splitlines()) == 2
     assert json.loads(lb.RECORDS.read_text().splitlines()[1])["score"] == 0.333
+
+
+def test_a_kept_state_past_an_undone_point_is_not_continued_from(tmp_path, monkeypatch):
+    """A run kept at 2,000 updates continues from there when only 5,000 is still to do; when
+    1,000 is to do as well (another host's record, redone with --here), it starts afresh,
+    else 1,000 would never be evaluated."""
+    import torch
+
+    from corl_bench.protocol.evaluator import TaskScore
+
+    class Method:
+        def __init__(self):
+            self.loaded, self.trained = False, []
+
+        def train_steps(self, steps):
+            self.trained.append(steps)
+            return {"loss": 0.0}
+
+        def load_state_dict(self, state):
+            self.loaded = True
+
+        def state_dict(self):
+            return {}
+
+    class Evaluator:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def evaluate_task(self, method, task):
+            return TaskScore(score=0.5, mean_return=1.0, episodes=1, lengths=(1,))
+
+        def close(self):
+            pass
+
+    class Task:
+        index = 0
+
+    ckpt = tmp_path / "kept.pt"
+    built = []
+
+    def build_run(name, sets, task_name, seed, budget=0):
+        built.append(Method())
+        return built[-1], None, Task(), None, {}, ckpt
+
+    records = []
+    monkeypatch.setattr(lb, "build_run", build_run)
+    monkeypatch.setattr(lb, "Evaluator", Evaluator)
+    monkeypatch.setattr(lb, "_plan_error", lambda *args: None)
+    monkeypatch.setattr(lb, "append_record", records.append)
+    monkeypatch.setattr(lb, "data_digest", lambda dataset_id: "0" * 12)
+    monkeypatch.setattr(lb, "study_dataset_id", lambda task, sequence: "x")
+
+    def run(done):
+        records.clear()
+        state = {"updates": 2000, "train_s": 1.0, "method": {}, "torch_rng": torch.get_rng_state()}
+        torch.save(state, ckpt)
+        done = {("bc", "hopper", 0, p) for p in done}
+        lb.run_one("bc", (), "hopper", 0, [1000, 2000, 5000], done, 1, lambda line: None)
+        return built[-1], [r["updates"] for r in records]
+
+    method, evaluated = run(done=[1000, 2000])
+    assert method.loaded and method.trained == [3000] and evaluated == [5000]
+    method, evaluated = run(done=[2000])
+    assert not method.loaded and method.trained == [1000, 1000, 3000]
+    assert evaluated == [1000, 5000]

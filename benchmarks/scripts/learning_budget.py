@@ -29,14 +29,14 @@ point, so what depends on the task's budget (QSA's fitting steps, schedules) is 
 with that budget would get; evaluation uses 10 episodes (``--episodes``).
 
 Every finished (row, task, seed, point) evaluation is appended to
-``results/learning-budget/records.jsonl`` (committed), with the score, mean return, the
-training seconds so far, the one-step plan error of diffusion planners (RMSE of
-s_hat_{t+1} against the data's s_{t+1} on 256 fixed dataset windows, next to predicting no
-change) and where it ran. The page ``results/learning-budget-d4rl-m.md`` and its figure
-are regenerated from those records alone (``--page-only``; byte-identical on a rerun).
-A run's state after each evaluation is kept beside the records (``checkpoints/``, not
-committed), so an interrupted or extended run (a larger point later) continues from its
-last evaluation.
+``results/learning-budget/records.jsonl`` (committed), with the score, mean return, each
+episode's length (where a Hopper or Walker2d policy falls), the training seconds so far,
+the one-step plan error of diffusion planners (RMSE of s_hat_{t+1} against the data's
+s_{t+1} on 256 fixed dataset windows, next to predicting no change) and where it ran.
+The page ``results/learning-budget-d4rl-m.md`` and its figure are regenerated from those
+records alone (``--page-only``; byte-identical on a rerun). A run's state after each
+evaluation is kept beside the records (``checkpoints/``, not committed), so an interrupted
+or extended run (a larger point later) continues from its last evaluation.
 
     corl-bench data build --seq d4rl-m --preset quick
     python benchmarks/scripts/learning_budget.py --resume  # the default plan, in priority order
@@ -45,7 +45,10 @@ last evaluation.
     python benchmarks/scripts/learning_budget.py --page-only
 
 Without ``--resume`` an evaluation already in the records is an error (one record per
-evaluation). Wall times are this machine's (one torch thread unless CORL_BENCH_THREADS).
+evaluation, or with ``--here`` per evaluation and host). Each host builds its own d4rl-m
+data, so the page compares a learner with BC only on records of one host; ``--here``
+redoes on this host what another made (the BC references of this host's rows, say). Wall
+times are this machine's (one torch thread unless CORL_BENCH_THREADS).
 """
 
 from __future__ import annotations
@@ -254,6 +257,26 @@ def _plan_error(method, handle: TaskData, task_index: int) -> dict | None:
     return {"plan_error": rmse, "no_change_error": still}
 
 
+def study_dataset_id(task, sequence: SequenceSpec) -> str:
+    return task_dataset_id(
+        task, task.quality or default_quality(sequence), get_preset(PRESET)["run"]
+    )
+
+
+def data_digest(dataset_id: str) -> str:
+    """The first 12 hex digits of the dataset file's SHA-256 (its sidecar's): which build of
+    the task's data a record was made on."""
+    digests = store.info(dataset_id).get("sha256") or {}
+    return str(digests.get("main_data.hdf5", "-"))[:12]
+
+
+def host(record: dict) -> str:
+    """The CPU a record ran on (its machine string before the core count): the study's
+    records from one host share its data build (each host builds d4rl-m itself; the
+    records' ``data`` digests, where present, say which build)."""
+    return record["machine"].split(",")[0]
+
+
 def build_run(name: str, sets: tuple[str, ...], task_name: str, seed: int, budget: int = 0):
     """One (row, task, seed) run as built before its first update: (method after
     ``begin_task``, its guarded data handle, the task, the reordered sequence, the run config,
@@ -269,10 +292,7 @@ def build_run(name: str, sets: tuple[str, ...], task_name: str, seed: int, budge
     # a row with strategy.backbone=pretrained loads (or first pre-trains) the backbone a
     # run of this config would load, as corl-bench run does before its jobs
     resolve_backbone(card, config, sequence, PRESET, progress=False)
-    dataset_id = task_dataset_id(
-        task, task.quality or default_quality(sequence), get_preset(PRESET)["run"]
-    )
-    data = store.load(dataset_id)
+    data = store.load(study_dataset_id(task, sequence))
     seed_everything(seed)  # as the driver does before it builds a method
     method = create_method(config, sequence, seed)
     handle = TaskData([task], [data], phase=0)
@@ -293,7 +313,6 @@ def run_one(
 ) -> list[dict]:
     """Train one (row, task, seed) run to max(points), evaluating at each point not in ``done``."""
     key = row_key(name, sets)
-    last = max(points)
     budget = max(max(points), max(POINTS))
     method, handle, task, sequence, run, ckpt = build_run(name, sets, task_name, seed, budget)
     evaluator = Evaluator(
@@ -303,12 +322,14 @@ def run_one(
         seed,  # every episode in one batch of envs
         reference_scores=run.get("reference_scores"),
     )
-    # continue from the latest kept state at or below the last point still to do
+    # continue from the kept state if it lies before the first point still to do (a state
+    # past an undone point, e.g. another host's point redone with --here, is not used)
     updates, train_s = 0, 0.0
     rev = max(REVISIONS[name])
-    if ckpt.exists():
+    todo = [p for p in points if (key, task_name, seed, p) not in done]
+    if ckpt.exists() and todo:
         state = torch.load(ckpt, weights_only=False)
-        if state["updates"] <= last:
+        if state["updates"] < min(todo):
             method.load_state_dict(state["method"])
             torch.set_rng_state(state["torch_rng"])
             updates, train_s = int(state["updates"]), float(state["train_s"])
@@ -344,6 +365,7 @@ def run_one(
             "s_per_update": train_s / point,
             "commit": _commit(),
             "machine": _machine(),
+            "data": data_digest(study_dataset_id(task, sequence)),
             "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
         }
         plan = _plan_error(method, handle, task.index)
@@ -381,6 +403,12 @@ def run_one(
 # ------------------------------------------------------------------------------------------
 # the page
 # ------------------------------------------------------------------------------------------
+def _row_order(key: str) -> tuple:
+    """Rows in LEARNERS' order, each learner's variants after it by name."""
+    name = key.split(" ")[0]
+    return (list(LEARNERS).index(name) if name in LEARNERS else 99, key)
+
+
 def _cell(values: list[float]) -> str:
     if not values:
         return ""
@@ -395,10 +423,7 @@ def _tables(records: list[dict], level: str = "##") -> list[str]:
     tasks = [t for t in get_sequence(SEQUENCE).task_names if any(r["task"] == t for r in records)]
     rows = sorted(
         {r["row"] for r in records},
-        key=lambda k: (
-            list(LEARNERS).index(k.split(" ")[0]) if k.split(" ")[0] in LEARNERS else 99,
-            k,
-        ),
+        key=_row_order,
     )
     points = sorted({r["updates"] for r in records})
     lines = []
@@ -434,28 +459,34 @@ TARGET = 0.8  # issue 17: every learner within 0.8x the BC learner's score on ea
 
 
 def _against_bc(records: list[dict]) -> list[str]:
-    """Each learner's mean score over BC's at the same task and point, on the seeds both
-    have, and the first point at which it reaches :data:`TARGET`."""
+    """Each learner's mean score over BC's at the same task and point, on the (seed, host)
+    pairs both have (a learner and BC on one host's data build), and the first point at
+    which it reaches :data:`TARGET`."""
     tasks = [t for t in get_sequence(SEQUENCE).task_names if any(r["task"] == t for r in records)]
     points = sorted({r["updates"] for r in records})
-    bc = {(r["task"], r["updates"], r["seed"]): r["score"] for r in records if r["row"] == "bc"}
+    bc = {
+        (r["task"], r["updates"], r["seed"], host(r)): r["score"]
+        for r in records
+        if r["row"] == "bc"
+    }
     rows = sorted(
         {r["row"] for r in records if r["learner"] != "bc"},
-        key=lambda k: (
-            list(LEARNERS).index(k.split(" ")[0]) if k.split(" ")[0] in LEARNERS else 99,
-            k,
-        ),
+        key=_row_order,
     )
     lines = [
         "## Against BC",
         "",
-        f"A learner's mean score over `bc`'s at the same task and number of updates, on the "
-        f"seeds both have (n); the target is {TARGET}x BC within 10,000 updates. The last "
+        "A learner's mean score over `bc`'s at the same task and number of updates, on the "
+        "seeds both have on the same host (n pairs): each host builds its own d4rl-m data, "
+        "and on one seed BC's Hopper score differs by up to 2x between two builds, so a "
+        "learner is compared with BC on the data it was trained on. The target is "
+        f"{TARGET}x BC within 10,000 updates. The last "
         "column is the first point from which on every measured point reaches it (a budget "
         "one can choose), or the last point measured when the last one misses it. Where a "
-        "row misses it, why is measured in the learner's card (the padded planner on Hopper: "
+        "row misses it, why is measured in the learner's card (the padded planner on Hopper, "
+        "which imitates the behaviour's falling gait as BC does: "
         "[docs/methods/vqcd.md](../docs/methods/vqcd.md"
-        "#why-the-padded-planner-stops-at-030-on-hopper), "
+        "#the-padded-planner-on-hopper-030-as-bc-on-the-same-data), "
         "with `benchmarks/scripts/planner_eval.py`).",
         "",
         "| learner | task | " + " | ".join(f"{p:,}" for p in points) + f" | {TARGET}x BC from |",
@@ -464,7 +495,7 @@ def _against_bc(records: list[dict]) -> list[str]:
     for key in rows:
         for task in tasks:
             mine = {
-                (r["updates"], r["seed"]): r["score"]
+                (r["updates"], r["seed"], host(r)): r["score"]
                 for r in records
                 if r["row"] == key and r["task"] == task
             }
@@ -472,13 +503,15 @@ def _against_bc(records: list[dict]) -> list[str]:
                 continue
             cells, ratios = [], []
             for point in points:
-                seeds = sorted(s for (p, s) in mine if p == point and (task, p, s) in bc)
-                reference = float(np.mean([bc[(task, point, s)] for s in seeds])) if seeds else 0
-                if not seeds or reference <= 0:
+                pairs = sorted((s, h) for (p, s, h) in mine if p == point and (task, p, s, h) in bc)
+                reference = (
+                    float(np.mean([bc[(task, point, s, h)] for s, h in pairs])) if pairs else 0
+                )
+                if not pairs or reference <= 0:
                     cells.append("")
                     continue
-                ratio = float(np.mean([mine[(point, s)] for s in seeds])) / reference
-                cells.append(f"{ratio:.2f} (n={len(seeds)})")
+                ratio = float(np.mean([mine[(point, s, h)] for s, h in pairs])) / reference
+                cells.append(f"{ratio:.2f} (n={len(pairs)})")
                 ratios.append((point, ratio))
             held = None  # the first point from which on every compared point reaches TARGET
             for point, ratio in reversed(ratios):
@@ -495,6 +528,46 @@ def _against_bc(records: list[dict]) -> list[str]:
     return lines + [""]
 
 
+def _label(index: int) -> str:
+    return chr(ord("A") + index)
+
+
+def _where(records: list[dict], machines: list[str]) -> list[str]:
+    """Which machine made which records: each machine builds its own d4rl-m data, and
+    MuJoCo's last-bit differences give other episodes, so a plan error (and a wall time) is
+    comparable only between records of one machine; scores are draws of the same
+    distribution."""
+    label = {m: _label(i) for i, m in enumerate(machines)}
+    tasks = [t for t in get_sequence(SEQUENCE).task_names if any(r["task"] == t for r in records)]
+    lines = [
+        "## Where the records ran",
+        "",
+        "Each machine builds its own d4rl-m data (the same generator and seeds; MuJoCo's "
+        "last-bit differences give other episodes): scores are draws of one distribution, "
+        "but a plan error or a wall time compares only between records of one machine "
+        "(machines as labelled at the top). Records per machine, seeds in brackets:",
+        "",
+        "| learner | " + " | ".join(tasks) + " |",
+        "|---|" + "---|" * len(tasks),
+    ]
+    for key in sorted({r["row"] for r in records}, key=_row_order):
+        cells = []
+        for task in tasks:
+            parts = []
+            for machine in machines:
+                here = [
+                    r
+                    for r in records
+                    if r["row"] == key and r["task"] == task and r["machine"] == machine
+                ]
+                if here:
+                    seeds = ",".join(str(s) for s in sorted({r["seed"] for r in here}))
+                    parts.append(f"{label[machine]}: {len(here)} ({seeds})")
+            cells.append(", ".join(parts))
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def render_page(records: list[dict]) -> str:
     """The markdown page, a pure function of the records: the current revision of every
     learner in the tables and the figure, older revisions apart (superseded)."""
@@ -507,11 +580,13 @@ def render_page(records: list[dict]) -> str:
         f"- command: `{COMMAND} --resume` (page only: `{COMMAND} --page-only`)",
         f"- commit{'s' if len(commits) > 1 else ''}: {', '.join(commits) or '-'}",
         f"- dates: {dates[0]} to {dates[-1]}" if dates else "- dates: -",
-        f"- machine{'s' if len(machines) > 1 else ''}: {'; '.join(machines) or '-'}",
+        f"- machine{'s' if len(machines) > 1 else ''}: "
+        + ("; ".join(f"{_label(i)} = {m}" for i, m in enumerate(machines)) or "-"),
         f"- preset `{PRESET}` (its data and learner scaling), "
         "`run.steps_per_task` = the largest point; "
         "score = D4RL-normalized return of the evaluator's episodes; "
-        "mean ± sample std over seeds (n seeds)",
+        "mean ± sample std over the records (n: one per seed and host; a seed run on two "
+        "hosts counts twice)",
         "",
         "Rows: `bc` = the MLP BC learner (`separate`); `diffuser-pad` = the diffuser learner "
         "on padded states (`vqcd`, `method.alignment=pad`, `method.strategy=finetune`); "
@@ -527,6 +602,8 @@ def render_page(records: list[dict]) -> str:
     lines += _tables(live)
     lines += _against_bc(live)
     lines += ["![learning curves](learning-budget-d4rl-m.png)", ""]
+    if len(machines) > 1:
+        lines += _where(live, machines)
     old = sorted({(r["learner"], revision(r)) for r in records if not current(r)})
     if old:
         lines += [
@@ -633,6 +710,12 @@ def main(argv: list[str] | None = None) -> int:
         "--resume", action="store_true", help="skip evaluations already in the records"
     )
     parser.add_argument(
+        "--here",
+        action="store_true",
+        help="count as done only evaluations made on this host (its own data build): "
+        "to give a learner's records a BC reference on the same data",
+    )
+    parser.add_argument(
         "--page-only", action="store_true", help="regenerate the page from the records only"
     )
     parser.add_argument(
@@ -662,8 +745,11 @@ def main(argv: list[str] | None = None) -> int:
             first_task_sequence(
                 get_sequence(SEQUENCE), task
             )  # an unknown task fails before any training
+        here = host({"machine": _machine()})
         done = {
-            (r["row"], r["task"], r["seed"], r["updates"]) for r in load_records() if current(r)
+            (r["row"], r["task"], r["seed"], r["updates"])
+            for r in load_records()
+            if current(r) and (not args.here or host(r) == here)
         }
         wanted = {
             (row_key(name, sets), task, seed, p)
