@@ -14,8 +14,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 from corl_bench.cli import main
+from corl_bench.data import store
 from corl_bench.errors import UsageError
 from corl_bench.report import claims as claims_module
 from corl_bench.report.claims import CANNOT_TELL, DOES_NOT_HOLD, HOLDS, NOT_RUN, Claim, judge
@@ -218,6 +220,36 @@ def test_page_notes_disagreeing_runs_and_unfinished_jobs(smoke, tmp_path):
     assert "unfinished jobs, not in the tables" in text and "finetune seed1" in text
     assert "Not finished (2), not in any table: finetune seed1, separate seed1." in text
     assert "No claims file" in text
+
+
+def test_page_says_which_build_of_each_tasks_data_the_runs_trained_on(smoke, tmp_path):
+    """Each machine builds its own data, so a run records the SHA-256 of each task's data
+    file (from the build's sidecar); the page stamps it once per task, and lists the builds
+    with a note when two runs trained on different ones."""
+    job = smoke / "cw3" / "finetune" / "seed0"
+    env = json.loads((job / "env.json").read_text())
+    datasets = yaml.safe_load((job / "config.yaml").read_text())["datasets"]
+    assert env["data_sha256"] == {t: store.digest(d) for t, d in datasets.items()}
+    assert all(len(v) == 64 for v in env["data_sha256"].values())
+
+    page = tmp_path / "page.md"
+    write_page([smoke], page, claims=None, reps=50)
+    row = next(x for x in page.read_text().splitlines() if x.startswith("| Data (SHA-256) |"))
+    for task, digest in env["data_sha256"].items():
+        assert f"{task} `{digest[:12]}`" in row
+    assert "builds of" not in page.read_text()
+
+    exp = tmp_path / "exp"
+    shutil.copytree(smoke, exp)
+    other = exp / "cw3" / "separate" / "seed0" / "env.json"
+    record = json.loads(other.read_text())
+    first = next(iter(datasets))
+    write_json(other, {**record, "data_sha256": {**record["data_sha256"], first: "f" * 64}})
+    write_page([exp], page, claims=None, reps=50)
+    text = page.read_text()
+    listed = f"`{env['data_sha256'][first][:12]}` (1 run), `ffffffffffff` (1 run)"
+    assert f"{first}: {listed}" in text
+    assert f"the runs trained on 2 builds of {first}'s data ({listed})" in text
 
 
 def test_page_names_the_grid_cells_no_run_made(smoke, tmp_path):

@@ -264,10 +264,9 @@ def study_dataset_id(task, sequence: SequenceSpec) -> str:
 
 
 def data_digest(dataset_id: str) -> str:
-    """The first 12 hex digits of the dataset file's SHA-256 (its sidecar's): which build of
-    the task's data a record was made on."""
-    digests = store.info(dataset_id).get("sha256") or {}
-    return str(digests.get("main_data.hdf5", "-"))[:12]
+    """The first 12 hex digits of the dataset's build digest (:func:`store.digest`): which
+    build of the task's data a record was made on."""
+    return (store.digest(dataset_id) or "-")[:12]
 
 
 def host(record: dict) -> str:

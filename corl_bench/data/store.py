@@ -118,6 +118,19 @@ def info(dataset: str) -> dict:
     return sidecar
 
 
+def digest(dataset: str) -> str | None:
+    """The SHA-256 of the dataset's ``main_data.hdf5`` as its sidecar recorded it at build
+    time (no rehashing), or None for a dataset without a readable sidecar (a file brought
+    from elsewhere). Each machine builds its own data, and MuJoCo's last-bit differences
+    between CPUs give other episodes: the digest says which build a run trained on."""
+    try:
+        digests = info(dataset).get("sha256")
+    except UsageError:
+        return None
+    value = digests.get("main_data.hdf5") if isinstance(digests, dict) else None
+    return str(value) if value else None
+
+
 def verify(dataset: str) -> list[str]:
     """Problems found (empty when the dataset is intact): checksums, then a full Minari read."""
     data_dir = dataset_path(dataset) / "data"

@@ -25,6 +25,7 @@ from tqdm import tqdm
 from corl_bench import __version__
 from corl_bench import checkpoint as checkpoints
 from corl_bench.atomic import atomic_write_text
+from corl_bench.data import store
 from corl_bench.data.dataset import OfflineDataset
 from corl_bench.data.sources import load_source
 from corl_bench.errors import NonFiniteLoss, UsageError
@@ -70,9 +71,11 @@ def cpu_model() -> str | None:
     return platform.processor() or None
 
 
-def environment_record(device: str) -> dict:
-    """What ran this: package and library versions, git commit, hardware, and when (UTC,
-    to the second: the results pages stamp the runs' date from it, not the reader's clock)."""
+def environment_record(device: str, dataset_ids: dict[str, str] | None = None) -> dict:
+    """What ran this: package and library versions, git commit, hardware, when (UTC, to
+    the second: the results pages stamp the runs' date from it, not the reader's clock),
+    and which build of each task's data (``data_sha256``: task -> the SHA-256 of its
+    ``main_data.hdf5``, None where the data has no build record)."""
     import gymnasium
     import mujoco
 
@@ -107,6 +110,8 @@ def environment_record(device: str) -> dict:
     }
     if device.startswith("cuda") and torch.cuda.is_available():
         record["gpu"] = torch.cuda.get_device_name(0)
+    if dataset_ids is not None:
+        record["data_sha256"] = {task: store.digest(d) for task, d in sorted(dataset_ids.items())}
     return record
 
 
@@ -171,7 +176,7 @@ def run_method(
             "datasets": dataset_ids,
         },
     )
-    write_json(out_dir / "env.json", environment_record(device))
+    write_json(out_dir / "env.json", environment_record(device, dataset_ids))
     write_json(
         out_dir / "status.json", {"status": "running", "pid": os.getpid(), "host": platform.node()}
     )

@@ -169,6 +169,39 @@ def _date(values: list) -> str:
     )
 
 
+def _data(records, envs: list[dict], notes: list[str]) -> str:
+    """Which build of each task's data the runs trained on: the first 12 hex digits of the
+    SHA-256 each run's ``env.json`` recorded (``data_sha256``), tasks in the runs' order."""
+    builds = [e.get("data_sha256") for e in envs]
+    recorded = [b for b in builds if isinstance(b, dict)]
+    if not recorded:
+        return "not recorded"
+    tasks = list(dict.fromkeys(t for r in records for t in (r.config.get("datasets") or {})))
+    tasks += sorted({t for b in recorded for t in b} - set(tasks))
+    parts = []
+    for task in tasks:
+        counts = Counter(
+            f"`{str(b[task])[:12]}`" if b.get(task) else "no build record"
+            for b in recorded
+            if task in b
+        )
+        if len(counts) == 1:
+            parts.append(f"{task} {next(iter(counts))}")
+            continue
+        listed = ", ".join(
+            f"{value} ({count} run{'s' if count != 1 else ''})"
+            for value, count in sorted(counts.items())
+        )
+        parts.append(f"{task}: {listed}")
+        notes.append(
+            f"the runs trained on {len(counts)} builds of {task}'s data ({listed}): each "
+            "machine builds its own, and MuJoCo's last-bit differences between CPUs give "
+            "other episodes, so runs of different builds compare as draws, not as pairs"
+        )
+    unrecorded = len(builds) - len(recorded)
+    return "; ".join(parts) + (f"; {unrecorded} runs did not record it" if unrecorded else "")
+
+
 def _machine(env: dict) -> str:
     model = env.get("cpu_model") or env.get("processor") or "unknown CPU"
     text = f"{model}, {env.get('cpu_count', '?')} cores"
@@ -237,6 +270,7 @@ def _stamp(records, sequence: str, command: str, notes: list[str]) -> list[str]:
         ),
         ("Commit", commit),
         ("Machine", machine),
+        ("Data (SHA-256)", _data(records, envs, notes)),
         ("Date", _date([e.get("recorded_utc") for e in envs])),
         ("Preset", preset),
     ]
