@@ -83,17 +83,22 @@ def test_agem_projection_never_conflicts_with_the_reference():
 
 
 @pytest.mark.parametrize(
-    "assignment, expected", [(None, 8), ("strategy.reference_batch_size=5", 5)]
+    "name, assignments, expected",
+    [
+        ("agem-bc", [], 8),
+        ("agem-bc", ["strategy.reference_batch_size=5"], 5),
+        ("agem", ["learner.gradient_accumulate_every=2"], 16),
+        ("agem", ["learner.gradient_accumulate_every=2", "strategy.reference_batch_size=5"], 5),
+    ],
 )
-def test_agem_reference_batch_is_the_learners_unless_set(cw3, assignment, expected):
-    # the card follows Continual World: the reference batch at the learning batch's size (1:1)
+def test_agem_reference_batch_is_the_updates_rows_unless_set(cw3, name, assignments, expected):
+    """The card follows Continual World's 1:1: the reference gradient averages as many
+    memory rows as the update's own gradient averages current rows (the learner's batch of
+    8, times the batches a diffuser accumulates into one update)."""
     torch.set_num_threads(1)
-    method = create_method(
-        resolve_config("agem-bc", cw3, "smoke", [*TINY, *([assignment] if assignment else [])]),
-        cw3,
-        seed=0,
-    )
-    assert method.config["strategy"]["reference_batch_size"] == (None if assignment is None else 5)
+    method = create_method(resolve_config(name, cw3, "smoke", [*TINY, *assignments]), cw3, seed=0)
+    set_size = any(a.startswith("strategy.reference_batch_size") for a in assignments)
+    assert method.config["strategy"]["reference_batch_size"] == (5 if set_size else None)
     learn(method, cw3, 0)
     drawn = []
     original = method.strategy.memory_batch
@@ -190,6 +195,31 @@ def test_packnet_frees_and_freezes_the_documented_fractions(cw3):
     for (before, mine), after in zip(frozen, strategy._weights(strategy.owned)):
         assert torch.equal(before[mine], after.detach()[mine])
     np.testing.assert_array_equal(actions, method.act(observations, 0))
+
+
+@pytest.mark.parametrize("reset", [True, False])
+def test_packnet_resets_the_optimizer_at_a_task_start_only_when_its_card_says(cw3, reset):
+    """``strategy.reset_optimizer`` (CW: reset_optimizer_on_task_change): with false the
+    optimizer of the first task's training carries into the second task's; the resets
+    around the retraining phase (CW's) happen either way."""
+    torch.set_num_threads(1)
+    method = create_method(
+        resolve_config(
+            "packnet-bc",
+            cw3,
+            "smoke",
+            TINY + ["strategy.retrain_steps=0", f"strategy.reset_optimizer={str(reset).lower()}"],
+        ),
+        cw3,
+        seed=0,
+    )
+    learn(method, cw3, 0)
+    method.begin_task(cw3.tasks[1], TaskData([cw3.tasks[1]], [synthetic(cw3.tasks[1])], 1))
+    moments = [s["exp_avg"] for s in method.optimizer.state.values() if "exp_avg" in s]
+    # the BC card resets CW's way (moments zeroed, step count kept) or a fresh Adam: either
+    # way no moment survives a reset, and the first task's moments survive no reset
+    assert all(bool((m == 0).all()) for m in moments) is reset
+    assert reset or moments
 
 
 def test_every_search_space_names_real_config_keys_with_valid_ranges(cw3):

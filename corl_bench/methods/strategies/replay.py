@@ -94,10 +94,14 @@ class AGEM(_EpisodicMemory):
         """Nothing to undo: the projection happened before the step."""
 
     def reference_batch_size(self) -> int:
-        """Rows of the reference gradient's memory batch: ``reference_batch_size``, or the
-        learner's own batch size when it is None (why: the card's deviations)."""
+        """Rows of the reference gradient's memory batch: ``reference_batch_size``, or, when
+        it is None, as many rows as the update's own gradient averages (the learner's batch
+        times ``gradient_accumulate_every``: Continual World's 1:1; why 1:1, the card's
+        deviations)."""
         size = self.config.get("reference_batch_size")
-        return self.method.batch_size if size is None else int(size)
+        if size is None:
+            return self.method.batch_size * self.method.gradient_accumulate_every
+        return int(size)
 
 
 def project_gradient(
