@@ -4,7 +4,8 @@
 # continualworld/utils/utils.py).
 learner:
   hidden: [256, 256, 256, 256]  # CW: hidden_sizes (256, 256, 256, 256)
-  activation: leaky_relu        # CW: activation "lrelu"
+  activation: leaky_relu        # CW: activation "lrelu" (tf.nn.leaky_relu) ...
+  negative_slope: 0.01          # ... whose slope is 0.2; corl-bench: torch's default 0.01 (see docs/methods/variants.md#where-the-mlp-learner-departs-from-cws-actor)
   layer_norm: true              # CW: use_layer_norm=True (Dense -> LayerNorm -> tanh first layer)
   conditioning: heads           # CW: multihead_archs=True, hide_task_id=True: one output head per task, no task id in the input
   lr: 1.0e-3                    # CW: lr 1e-3 (Adam)

@@ -18,7 +18,7 @@ strategy:
   fisher: sampled               # corl-bench: one y ~ model draw per example (see deviations); the -bc variant takes CW's exact sum
   fisher_std: 1.0               # corl-bench: the diffuser's two MSE losses are unit-variance Gaussian log-likelihoods (epsilon, action)
   fisher_clip: 1.0e-5           # CW: tf.clip_by_value(fisher, 1e-5, inf) per example, after the sum over output dims
-  mode: sum                     # CW: importances summed over tasks (online: decayed by gamma)
+  mode: sum                     # CW: importances summed over tasks (corl-bench's option, not CW's: online, decayed by gamma)
   gamma: 1.0                    # online-EWC decay (mode: online)
   fisher_batches: 10            # CW: _update_reg_weights(batches_num=10, ...)
   fisher_batch_size: 256        # CW: _update_reg_weights(..., batch_size=256)
@@ -41,7 +41,7 @@ search_space:                   # Optuna ranges (fairness issue): two decades ei
 # lr 1.2e-4) weighted the old batch-mean squared loss gradient, roughly batch-size x 1 / 0.089^2
 # smaller, and were dropped (the older studies: results/tuning/superseded/, see results/README.md)
 deviations:
-  - "the learner's output distribution: the BC learner (-bc) is deterministic (MSE), so its action is read as the mean of a Gaussian of fixed std 0.089 (CW's target_output_std, the per-dimension std CW's entropy tuning holds its SAC policy at): Fisher = sum over action dims of (d mu / d theta)^2 / 0.089^2 per example, CW's (grad mu^2 + 2 grad sigma^2) / sigma^2 without the std term (no learned std); with that std the coefficient is in CW's units"
+  - "the learner's output distribution: the BC learner (-bc) is deterministic (MSE), so its action is read as the mean of a Gaussian of fixed std 0.089 (CW's target_output_std, from which CW sets its entropy target; CW's Fisher reads each example's learned pre-squash std, plus 1e-6, so 0.089 stands in for a std CW learns): Fisher = sum over action dims of (d mu / d theta)^2 / 0.089^2 per example, CW's (grad mu^2 + 2 grad sigma^2) / sigma^2 without the std term (no learned std); with that std the coefficient is in CW's units"
   - "the diffuser learner's outputs are its U-Net's epsilon for the window noised at one random diffusion step (the inpainted first state left out) and its inverse dynamics' action, both unit-variance Gaussians (its losses); their Fisher is estimated from one sample y ~ model per example, (d log p(y | x) / d theta)^2, an unbiased estimate of the same sum CW computes exactly, because the exact per-output Jacobian of H x obs_dim + act_dim outputs is that many backward passes per example"
   - "no critic: the learners have no Q-function, so CW's regularize_critic (false in its paper runs) has nothing to act on"
   - "the diffuser learner's optimizer is rebuilt at each task (its optimizer_reset); CW zeroes Adam's moments and keeps its step count, as the -bc variant does"

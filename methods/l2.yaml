@@ -15,7 +15,7 @@ alignment:
 strategy:
   estimator: l2                 # CW: methods/l2.py
   coefficient: 1.0e+5           # CW paper runs: --cl_method=l2 --cl_reg_coef=100000.0 (examples/paper_cl_experiments.sh)
-  mode: sum                     # CW: importances summed over tasks (online: decayed by gamma)
+  mode: sum                     # CW: importances summed over tasks (corl-bench's option, not CW's: online, decayed by gamma)
   gamma: 1.0                    # online-EWC decay (mode: online)
   reset_optimizer: true         # CW: reset_optimizer_on_task_change=True
 overrides: {}

@@ -15,7 +15,7 @@ alignment:
 strategy:
   estimator: mas                # CW: methods/mas.py
   coefficient: 1.0e+4           # CW paper runs: --cl_method=mas --cl_reg_coef=10000.0 (examples/paper_cl_experiments.sh), for this per-example importance
-  mode: sum                     # CW: importances summed over tasks (online: decayed by gamma)
+  mode: sum                     # CW: importances summed over tasks (corl-bench's option, not CW's: online, decayed by gamma)
   gamma: 1.0                    # online decay (mode: online)
   fisher_batches: 10            # CW: _update_reg_weights(batches_num=10, ...)
   fisher_batch_size: 256        # CW: _update_reg_weights(..., batch_size=256)

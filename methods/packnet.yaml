@@ -34,6 +34,8 @@ deviations:
   - "gradient clipping at norm 2e-5 (CW's PackNet runs) only with the MLP learner (-bc), whose Adam has Keras' epsilon 1e-7 as CW's; the diffuser learner keeps CoD's none (the value was chosen for CW's SAC, not for a diffusion loss)"
   - "the diffuser learner: the EMA U-Net mirrors the online U-Net's ownership (restored after every update); its optimizer is rebuilt at each task (its optimizer_reset), where CW zeroes Adam's moments and keeps its step count, as the -bc variant does"
   - "no critic: the learners have no Q-function, so CW's regularize_critic (false in its PackNet runs) has nothing to act on"
+  - "a task not yet trained is acted on with the positions of the tasks before it only (CW, packnet.py: every weight whose owner is at most j, which during task t's training includes t's free positions being trained); this changes only the evaluations of unseen tasks during training (run.eval_unseen), which no metric reads"
+  - "a pruning step zeroes exactly int(fraction x free) of a tensor's free weights, the smallest by magnitude (CW keeps only |w| above the value at that rank, so it prunes one more weight, and every tie with it)"
 tuned:                          # written by `corl-bench tune --export`; used by `run --tuned`
   packnet-bc@d4rl-m:
     complete_trials: 9

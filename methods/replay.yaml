@@ -1,6 +1,6 @@
 # replay: rehearsal of stored samples of past tasks from a memory of declared capacity, mixed
 # into every batch at replay_ratio. It is not Continual World's "perfect memory" upper bound
-# (CW: a reservoir of 2e7 transitions, more than every transition it sees, batches of 512
+# (CW: a reservoir of 2e7 transitions, as many as CW20's 20 x 1M steps, batches of 512
 # drawn uniformly over all of them; examples/paper_cl_experiments.sh): see deviations.
 name: replay
 description: Experience replay of past tasks' samples from a memory of declared capacity

@@ -344,3 +344,16 @@ def test_optimizer_reset_zeroes_the_moments_and_keeps_the_step(cw3):
     first = rebuilt.optimizer
     rebuilt.begin_task(cw3.tasks[1], _handle(cw3, 1))
     assert rebuilt.optimizer is not first and not rebuilt.optimizer.state
+
+
+@pytest.mark.parametrize("assignments, slope", [([], 0.01), (["learner.negative_slope=0.2"], 0.2)])
+def test_the_bc_learners_leaky_relu_has_the_cards_slope(cw3, assignments, slope):
+    """The card keeps torch's slope 0.01 (a declared departure: CW's tf.nn.leaky_relu has
+    0.2), and ``learner.negative_slope`` sets it in every hidden layer after the first."""
+    method = create_method(
+        resolve_config("finetune", cw3, "smoke", TINY + assignments), cw3, seed=0
+    )
+    learner = method.strategy.learner_for(0)
+    slopes = [m.negative_slope for m in learner.modules() if isinstance(m, nn.LeakyReLU)]
+    assert slopes and all(s == pytest.approx(slope) for s in slopes)
+    assert len(slopes) == len(method.config["learner"]["hidden"]) - 1  # the first layer: LN + tanh

@@ -30,7 +30,13 @@ class BCLearner(Learner):
         self.num_tasks = num_tasks
         self.act_dim = act_dim
         hidden = list(config.get("hidden", [256, 256]))
-        activation = ACTIVATIONS[config.get("activation", "relu")]
+        name = config.get("activation", "relu")
+        if name not in ACTIVATIONS:
+            raise ValueError(f"bc activation must be one of {sorted(ACTIVATIONS)}, not {name}")
+        activation = ACTIVATIONS[name]
+        if name == "leaky_relu":  # torch's default slope 0.01; CW's tf.nn.leaky_relu: 0.2
+            slope = float(config.get("negative_slope", 0.01))
+            activation = lambda: nn.LeakyReLU(slope)  # noqa: E731
         in_dim = obs_dim + (num_tasks if conditioning == "onehot" else 0)
         layers: list[nn.Module] = [nn.Linear(in_dim, hidden[0])]
         if config.get("layer_norm", True):
