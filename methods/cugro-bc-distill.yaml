@@ -19,8 +19,8 @@ strategy:
   generator_updates_per_step: 1 # corl-bench: each generator takes one step per learner update (CuGRO: 600 epochs each, behavior model first)
   reset_optimizer: true         # CW: reset_optimizer_on_task_change=True (CuGRO builds the generators' Adams anew per task too)
   state_generator:
-    hidden: [512, 256, 128]     # CuGRO GenerateNet / ScoreNet: residual blocks 512, 256, 128 (down), 256, 512 (up)
-    embed_dim: 128              # CuGRO: step and condition embeddings of width 128
+    hidden: [512, 256, 128]     # CuGRO GenerateNet / ScoreNet: residual blocks 512, 256, 128 (down), 128 (middle), 256, 512 (up)
+    embed_dim: 128              # CuGRO: the width the blocks read (64-wide step and condition embeddings, raised to 128 by the shared sort_t MLP)
     n_diffusion_steps: 1000     # corl-bench: discrete cosine schedule, K = 1000 (CuGRO: continuous VP-SDE, linear schedule)
     loss: l2                    # CuGRO: denoising score matching (equivalent to the epsilon MSE)
     sampler: ddim               # corl-bench: DDIM ...
@@ -32,8 +32,8 @@ strategy:
     grad_clip: 1.0              # CuGRO: clip_grad_norm_ 1.0
     clip_denoised: data         # corl-bench: x0 clipped at every DDIM step to the range of the states trained on (CuGRO's DPM-Solver does not clip inside its steps; state_sample clips the final sample to [-1, 1]); Hopper at quick: W1 0.144 against 0.160 unclipped, max |x| 4.05 against 6.92 (real 3.72)
   behavior_generator:           # CuGRO: the same network family and training settings as the state generator
-    hidden: [512, 256, 128]     # CuGRO GenerateNet / ScoreNet: residual blocks 512, 256, 128 (down), 256, 512 (up)
-    embed_dim: 128              # CuGRO: step and condition embeddings of width 128
+    hidden: [512, 256, 128]     # CuGRO GenerateNet / ScoreNet: residual blocks 512, 256, 128 (down), 128 (middle), 256, 512 (up)
+    embed_dim: 128              # CuGRO: the width the blocks read (64-wide step and condition embeddings, raised to 128 by the shared sort_t MLP)
     n_diffusion_steps: 1000     # corl-bench: discrete cosine schedule, K = 1000 (CuGRO: continuous VP-SDE, linear schedule)
     loss: l2                    # CuGRO: denoising score matching (equivalent to the epsilon MSE)
     sampler: ddim               # corl-bench: DDIM ...
@@ -43,7 +43,7 @@ strategy:
     lr: 1.0e-4                  # CuGRO: --lr 1e-4 per DDP process (see deviations)
     batch_size: 4096            # CuGRO: --batch_size 4096 per DDP process
     grad_clip: 1.0              # CuGRO: clip_grad_norm_ 1.0
-    clip_denoised: data         # corl-bench: x0 clipped to the range of the actions trained on (CuGRO clips the sampled actions to [-1, 1])
+    clip_denoised: data         # corl-bench: x0 clipped to the range of the actions trained on (CuGRO clips the sampled actions to [-1, 1] of its per-task min-max normalizer: see deviations)
 overrides: {}
 presets:                        # the generators' CPU scaling (the learner's is in its part file)
   smoke: {strategy.state_generator.hidden: [32, 16], strategy.state_generator.embed_dim: 16,
@@ -70,9 +70,10 @@ deviations:
   - "a discrete cosine-schedule epsilon diffusion (the diffuser learner's GaussianDiffusion) with DDIM replaces CuGRO's continuous VP-SDE score model with DPM-Solver; the MLP denoiser embeds the step with sinusoids instead of Gaussian Fourier features"
   - "the two generators train concurrently with the policy, one update each per policy update, instead of 600 epochs each in turn (behavior model, then state generator); the state generator skips the last task, as CuGRO"
   - "the generated pool is fixed per task (generated once at the task's start, as CuGRO) and mixed into every batch at exactly the replay share (CuGRO draws uniformly from the concatenation: the same share in expectation)"
-  - "states are Gaussian-normalized per task (CuGRO: min-max to [-1, 1]); generated actions are clipped to [-1, 1] as CuGRO's; the DDIM steps of both generators clip x0 to the per-dimension range of everything they trained on, all tasks' rows together (CuGRO's DPM-Solver does not clip inside its steps; its action_sample and state_sample clip the final samples to [-1, 1], the range of that task's min-max normalizer; measured in state_generator.clip_denoised)"
+  - "states are Gaussian-normalized per task (CuGRO: min-max to [-1, 1]); the DDIM steps of both generators clip x0 to the per-dimension range of everything they trained on, all tasks' rows together (CuGRO's DPM-Solver does not clip inside its steps; its action_sample and state_sample clip the final samples to [-1, 1], the range of that task's min-max normalizer; measured in state_generator.clip_denoised)"
+  - "actions are not normalized: the behavior generator and the policy train on the raw actions, so the [-1, 1] clamp of the generated actions is the environment's bound; CuGRO min-max normalizes each task's actions to [-1, 1] for its behavior model (main-gene.py), so its clip is to the task's data range, and unnormalizes the samples afterwards (critic.py). corl-bench's alignments normalize only states and hand every learner the environment's actions, which are already in [-1, 1] on these sequences"
   - "the behavior generator models the padded action vector; padded dimensions are zeros in the data and are masked out of the policy's loss"
-  - "smoke and quick presets: narrower MLPs, K = 20 / 100 with 2 / 10 DDIM steps, batch 32 / 256 and at most 256 / 5000 generated pairs per past task (CPU budget); at quick the behavior generator trains at lr 1e-3 (CuGRO 1e-4, for 600 epochs) and samples with stochastic DDIM (measured above)"
+  - "smoke and quick presets: narrower MLPs, K = 20 / 100 with 2 / 10 DDIM steps, batch 32 / 256 and 256 / 5000 generated pairs per past task (samples_per_task: exactly that many, whatever the new task's size; CPU budget); at quick the behavior generator trains at lr 1e-3 (CuGRO 1e-4, for 600 epochs) and samples with stochastic DDIM (measured above)"
 search_space:                   # Optuna ranges (fairness issue)
   strategy.replay_ratio: {type: float, low: 0.5, high: 0.9}        # CuGRO's k / (k + 1) spans 0.5 (task 2) to 0.9 (task 10)
   strategy.behavior_generator.lr: {type: float, low: 3.0e-5, high: 1.0e-3, log: true}   # CuGRO 1e-4 up to the quick preset's measured 1e-3

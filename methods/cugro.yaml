@@ -38,8 +38,8 @@ learner:
   alpha: 100.0                  # CuGRO pallaral_eval_policy: env.alpha = 100
   logit_cap: 40.0               # CuGRO _select: logits capped at the select-th largest + 40
   behavior:
-    hidden: [512, 256, 128]     # CuGRO ScoreNet: residual blocks 512, 256, 128 (down), 256, 512 (up)
-    embed_dim: 128              # CuGRO: step and condition embeddings of width 128
+    hidden: [512, 256, 128]     # CuGRO ScoreNet: residual blocks 512, 256, 128 (down), 128 (middle), 256, 512 (up)
+    embed_dim: 128              # CuGRO: the width the blocks read; its step and condition embeddings are 64 wide (embed_dim 64) and reach 128 through the shared sort_t MLP (64 -> 128 -> 128)
     n_diffusion_steps: 1000     # corl-bench: discrete cosine schedule, K = 1000 (CuGRO: continuous VP-SDE, linear schedule)
     loss: l2                    # CuGRO loss.py: denoising score matching, ||score * std + z||^2 = the epsilon network's squared error ...
     loss_reduction: sum         # ... summed over the action dims, averaged over rows (torch.sum(..., dim=(1,)) then mean)
@@ -56,8 +56,8 @@ strategy:
   generator_updates_per_step: 1 # corl-bench: the state generator takes one step per learner update (CuGRO: 600 epochs)
   reset_optimizer: true         # CuGRO: every model's Adam is built anew for each task (the generator's too)
   state_generator:
-    hidden: [512, 256, 128]     # CuGRO GenerateNet: residual blocks 512, 256, 128 (down), 256, 512 (up)
-    embed_dim: 128              # CuGRO: step and condition embeddings of width 128
+    hidden: [512, 256, 128]     # CuGRO GenerateNet: residual blocks 512, 256, 128 (down), 128 (middle), 256, 512 (up)
+    embed_dim: 128              # CuGRO: the width the blocks read (64-wide step and condition embeddings, raised to 128 by the shared sort_t MLP)
     n_diffusion_steps: 1000     # corl-bench: discrete cosine schedule, K = 1000 (CuGRO: continuous VP-SDE, linear schedule)
     loss: l2                    # CuGRO loss.py: denoising score matching, the epsilon network's squared error ...
     loss_reduction: sum         # ... summed over the state dims, averaged over rows
@@ -99,10 +99,11 @@ deviations:
   - "the critic is distilled on the replay pool generated at the task's start (states of the previous state generator labelled by the previous behavior model); CuGRO's critic.py generates its own pairs after the task's behavior model has trained, labelling them with the new behavior model"
   - "a discrete cosine-schedule epsilon diffusion (GaussianDiffusion, K = 1000, t uniform over the steps) with DDIM replaces CuGRO's continuous VP-SDE score model (linear beta 0.1 to 20, t ~ U(1e-5, 1)) with DPM-Solver-3; the MLP denoiser embeds the step with sinusoids instead of Gaussian Fourier features (scale 30) and the condition with its own two-layer MLP, where CuGRO passes the step's and the condition's first embeddings through one shared MLP (sort_t)"
   - "states are Gaussian-normalized per task for both generators and the critic (CuGRO: min-max to [-1, 1] for the generators, raw states and actions for the critic); the DDIM steps clip x0 to the per-dimension range of everything the model trained on, all tasks' rows together (CuGRO's DPM-Solver does not clip inside its steps; its action_sample and state_sample clip the final samples to [-1, 1], the range of that task's min-max normalizer; the clip is measured in cugro-bc-distill's state_generator.clip_denoised)"
+  - "actions are not normalized: the behavior model and the critic train on the raw actions, so the [-1, 1] clamp of the sampled actions (the candidates and the replay labels) is the environment's bound; CuGRO min-max normalizes each task's actions to [-1, 1] for the behavior model (main-gene.py), so its clip of the samples is to the task's data range, and unnormalizes them before the critic (critic.py, ScoreBase.sample). corl-bench's alignments normalize only states and hand every learner the environment's actions, which are already in [-1, 1] on these sequences"
   - "the behavior model and the critic see the padded action vector; padded dimensions are zeros in the data and in the replayed labels"
   - "select 4 on every MuJoCo sequence (Hopper, Walker2d, HalfCheetah, Ant-dir) and 1 on Continual World: CuGRO sets it by environment name, 4 for its cheetah / walker / swimmer benchmarks and 1 otherwise (Meta-World), and runs neither Hopper nor Ant; one value per sequence keeps d4rl-m's three tasks alike"
   - "the generated pool is fixed per task (generated once at the task's start, as CuGRO) and mixed into every batch at exactly the replay share (CuGRO draws uniformly from the concatenation: the same share in expectation)"
-  - "smoke and quick presets: narrower MLPs, K = 20 / 100 with 2 / 10 DDIM steps, batch 32 / 256 for the learner, the critic and the state generator at the card's lr 8e-4 (CuGRO's lr for its batch of 32768), at most 256 / 5000 generated pairs per past task, 8 candidates at smoke (CPU budget); at quick the behavior model samples with stochastic DDIM (measured above)"
+  - "smoke and quick presets: narrower MLPs, K = 20 / 100 with 2 / 10 DDIM steps, batch 32 / 256 for the learner, the critic and the state generator at the card's lr 8e-4 (CuGRO's lr for its batch of 32768), 256 / 5000 generated pairs per past task (samples_per_task: exactly that many, whatever the new task's size), and at smoke a critic of width 32 (the smoke preset's width, through the learner's scale_width) and 8 candidates (CPU budget); at quick the behavior model samples with stochastic DDIM (measured above)"
 search_space:                   # Optuna ranges (fairness issue)
   strategy.replay_ratio: {type: float, low: 0.5, high: 0.9}        # CuGRO's k / (k + 1) spans 0.5 (task 2) to 0.9 (task 10)
   learner.alpha: {type: float, low: 10.0, high: 200.0, log: true}  # CuGRO: 100 at evaluation (its --alpha default 20)
