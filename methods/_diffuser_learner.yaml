@@ -4,7 +4,7 @@
 # Decision Diffuser (github anuragajay/decision-diffuser).
 learner:
   horizon: 8                    # VQ-CD Table 3: sequence length T_e = 8
-  dim: 128                      # CoD default (59.7M-parameter U-Net); see deviations for Table 3's "hidden 256"
+  dim: 128                      # DD locomotion config and CoD config dim = 128 (59.7M-parameter U-Net); CoD builds its return-conditioned inverse-dynamics U-Net without dim, so it has its default 64 (see vqcd's deviations, also for Table 3's "hidden 256")
   dim_mults: [1, 4, 8]          # CoD / Decision Diffuser default
   kernel_size: 5                # CoD: conv kernel 5
   n_diffusion_steps: 200        # VQ-CD Table 3: K = 200
@@ -20,9 +20,9 @@ learner:
   discount: 0.99                # VQ-CD paper: discounted returns-to-go, gamma 0.99 (CoD code: 1.0, undiscounted)
   termination_penalty: -100.0   # DD locomotion config and CoD base_parameters: -100 added to a terminal step's reward before returns-to-go (CoD's ant_dir config: 0, see overrides)
   target_return: 0.95           # VQ-CD Table 3 and CoD code (the paper's Algorithm 2 says 0.8)
-  ema_decay: 0.995              # CoD: EMA 0.995 ...
-  ema_every: 10                 # ... every 10 steps ...
-  ema_start: 2000               # ... from step 2000
+  ema_decay: 0.995              # DD / CoD: EMA decay 0.995 ...
+  ema_every: 10                 # ... every 10 optimizer updates (DD's trainer counts optimizer steps; CoD's 10 counts batches, 2 per update: every 5 updates) ...
+  ema_start: 2000               # ... from update 2000 (DD; CoD's 2000 batches = update 1000)
   inv_hidden: 256               # CoD / Decision Diffuser: inverse dynamics 2*obs -> 256 -> 256 -> act
   lr: 3.0e-4                    # VQ-CD Table 3: lr 3e-4, Adam (dense)
   batch_size: 32                # VQ-CD Table 3: batch 32
@@ -47,22 +47,27 @@ presets:                        # how the diffuser scales on a CPU; steps, data 
 # Diffuser's locomotion config (jannerm/diffuser, predict_epsilon False) predicts x0. The
 # learning-budget study compares the two per task and update count, against BC on the same data:
 # results/learning-budget-d4rl-m.md (`python benchmarks/scripts/learning_budget.py`).
-# Why the quick EMA differs: CoD's EMA (0.995 every 10 updates) averages over the last ~2000
-# updates, the whole quick task, so it samples from a blend of half-trained weights. Measured on
+# Why the quick EMA differs: the paper preset's EMA (DD's: 0.995 every 10 optimizer updates)
+# averages over the last ~2000 updates, the whole quick task (CoD's, every 10 batches = 5
+# updates, over ~1000, half of it), so it samples from a blend of half-trained weights. Measured on
 # Hopper-v5 medium (`python benchmarks/scripts/diffuser_single_task.py`, width 32, 3000 updates,
 # one trained model): one-step plan error (RMSE of s_hat_{t+1}, normalized units; predicting no
-# change scores 0.209) 1.66 from the CoD-EMA U-Net and 0.50 from the online U-Net (DDIM eta 0).
+# change scores 0.209) 1.66 from that EMA's U-Net (0.995 every 10 updates) and 0.50 from the
+# online U-Net (DDIM eta 0).
 # With the quick EMA above: 0.51 (eta 0) and 0.27 (eta 1), Hopper score 0.107 and 0.129 after
 # 3000 updates, 0.150 and 0.178 after 4000. Why eta 1: the same 3000-update model gives 0.28
-# (eta 1) against 0.50 (eta 0) with the online U-Net. Clipping x0 to [-1, 1] as CoD does helps
-# only a lagging EMA (0.62 against 1.19) and hurts the online U-Net (0.41 against 0.28).
+# (eta 1) against 0.50 (eta 0) with the online U-Net. Clipping x0 to [-1, 1] (DD's clip; CoD
+# clamps its intermediate DDIM samples, not x0, to the min / max of the task's normalized
+# actions) helps only a lagging EMA (0.62 against 1.19) and hurts the online U-Net (0.41
+# against 0.28).
 # Why width 32 at quick: the first U-Net level carries every state dim at full resolution, so
 # a width below the state width (QSA 20, CW 39) is a bottleneck. Measured on cw3 hammer
 # (`python benchmarks/scripts/diffuser_loss.py --dim 16|32`, batch 32, lr 3e-4): loss after 1000 updates
 # 0.789 at width 16 and 0.669 at width 32, at about the same time per update on this CPU
 # (Python overhead dominates both).
 # Why clip_denoised auto (= data): Decision Diffuser clips x0 to [-1, 1], the range of its
-# min-max normalizer, i.e. to the data's range. corl-bench's spaces (Gaussian-normalized states,
+# CDFNormalizer (each dim mapped through its empirical CDF onto [-1, 1]), i.e. to the data's
+# range. corl-bench's spaces (Gaussian-normalized states,
 # QSA's z_q / rho) have no fixed range, so the learner records each task's per-dimension
 # min / max over the windows it trains on in the task's own phase and clips x0 to the task's
 # own range (the union when acting task-agnostically). The range is frozen when the phase
@@ -78,7 +83,7 @@ presets:                        # how the diffuser scales on a CPU; steps, data 
 # (data), Hopper score 0.029 / 0.032 / 0.095; on raw states after 2000 updates 0.43 / - / 0.39,
 # score 0.130 / - / 0.131 (a clip of x0 to [-1, 1] cuts 36% of Gaussian-normalized Hopper values
 # and raised the plan error from 0.28 to 0.41; CoD clamps its intermediate DDIM samples, not x0,
-# to each task's normalized range).
+# to the min / max of each task's normalized actions).
 # Why padded dims are masked: under pad alignment (every baseline on D4RL's different state
 # widths) a task's padded zeros would be noised, fitted by the loss and sampled as noise, so the
 # U-Net carries noise channels it must learn to ignore; the learner takes each task's dims from

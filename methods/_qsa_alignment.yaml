@@ -1,7 +1,7 @@
 # QSA (VQ-CD's quantized spaces alignment), shared by vqcd and every `-vq` variant.
 # Source: VQ-CD Table 3 (arXiv 2410.15698) unless marked corl-bench.
 alignment:
-  normalize: true               # CoD: a GaussianNormalizer per task, fitted in its phase
+  normalize: true               # CoD: a GaussianNormalizer per task, fitted in its phase; here the states only, before QSA's state encoder (QSA encodes the raw [-1, 1] actions; CoD also normalizes its actions)
   num_codes: 512                # VQ-CD Table 3: 512 codebook entries per task (states and actions)
   state_latents: 10             # VQ-CD Table 3: q = 10 state latents ...
   action_latents: 5             # VQ-CD Table 3: 5 action latents ...

@@ -104,8 +104,8 @@ class DiffuserLearner(Learner):
         )
         self.ema_unet = copy.deepcopy(self.unet).requires_grad_(False)
         # clip_denoised "data": x0 is clipped to the per-dimension range of the windows each
-        # task trained on in its own phase (DD clips to [-1, 1], which is its min-max-normalized
-        # data's range); ``end_phase`` fixes the rows trained so far, so
+        # task trained on in its own phase (DD clips to [-1, 1], which is the range of its
+        # CDF-normalized data); ``end_phase`` fixes the rows trained so far, so
         # replayed rows of a past task (memory, generated windows) never widen its range
         self.clip_to_data = cfg["clip_denoised"] == "data"
         if self.clip_to_data:

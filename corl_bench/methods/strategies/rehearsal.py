@@ -1,10 +1,11 @@
 """Continual Diffuser's experience rehearsal (CoD; Hu et al. 2024, github JF-Hu/Continual_Diffuser).
 
 CoD keeps a small share of every finished task's training windows and, while it learns a
-later task, gives a whole batch to one past task every ``every``-th update
-(``trainer/task_cond_diffuser_trainer.py`` ``get_batch_data``, FullFineTune branch;
-``config/hyperparameter.py``: ``rehearsal_frequency = 14``, ``rehearsal_sample_bound = 0.01``,
-``partial_rehearsal = True``). What differs from ``replay``:
+later task, gives a whole batch to one past task every ``every``-th learner batch (batches,
+not optimizer updates, as CoD's ``self.step`` counts them: at 2 batches per update the first
+batch of every 7th update; ``trainer/task_cond_diffuser_trainer.py`` ``get_batch_data``,
+FullFineTune branch; ``config/hyperparameter.py``: ``rehearsal_frequency = 14``,
+``rehearsal_sample_bound = 0.01``, ``partial_rehearsal = True``). What differs from ``replay``:
 
 - the memory is a share of each task's data, at least ``min_batches`` batches
   (CoD: ``max(int(len(windows) * 0.01), 2 * batch_size)`` windows), not a reservoir of fixed
