@@ -201,7 +201,7 @@ def test_a_diverging_and_a_raising_job_fail_alone_with_their_reason_and_step(
     raised = json.loads((_run(out, "separate", 0) / "status.json").read_text())
     assert (
         raised["kind"] == "exception"
-        and raised["reason"].startswith("KeyError")
+        and raised["reason"].startswith("ValueError: bc activation must be one of")
         and "traceback" in raised
     )
     finished = _run(out, "multitask", 0)
