@@ -111,8 +111,7 @@ class PackNet(Strategy):
         if task.index > 0:  # biases and norms belong to the first task
             self._freeze_biases_and_normalization()
         self._snapshot = [w.detach().clone() for w in self._weights(self.owned + self.mirrors)]
-        if self.config.get("reset_optimizer", True) or self.method.optimizer is None:
-            self.method.reset_optimizer(self.learner)  # CW: reset_optimizer_on_task_change
+        super().on_task_start(task, data)  # CW: reset_optimizer_on_task_change
 
     @torch.no_grad()
     def _prune(self, task: int) -> None:
