@@ -19,6 +19,7 @@ learner:
   dropout: 0.1                  # L2M / GPT-2 default
   bins: 64                      # L2M: 64 action bins over [-1, 1]
   decode: lower                 # L2M: a token decodes to its bin's lower edge ("center" available)
+  action_selection: argmax      # L2M: argmax per token (get_action_from_logits); "sample" = its stochastic_policy; "mean" = corl-bench, the expected bin centre (docs/methods/l2m.md, "Choosing the action token")
   return_scale: 1000.0          # corl-bench: returns-to-go divided by this (L2M scales per domain)
   target_return: 2000.0         # corl-bench: Meta-World 200-step returns stay below ~1600 in our expert data
   discount: 1.0                 # Decision Transformer: undiscounted returns-to-go

@@ -263,6 +263,61 @@ def test_predict_segment_is_argmax_decoding(continual):
         bare.predict(segment["observations"][:, -1], None)
 
 
+def _first_dim_probabilities(learner, segment):
+    """Softmax over the bins of the first action dimension at the segment's last step, as
+    ``predict_segment`` computes it (the current step's tokens are the token of 0.0)."""
+    real = learner._eval_action_dims(segment, None)
+    tokens = learner.action_tokens(segment["actions"], real, segment["mask"])
+    tokens[:, -1] = learner.tokenizer.encode(torch.zeros(1)).item()
+    with torch.no_grad():
+        logits = learner.action_logits(segment, tokens, training=False)
+    return logits[:, -1, 0].float().softmax(-1)
+
+
+def test_sampled_action_tokens_follow_the_models_categorical_and_replay_from_the_stream():
+    """``action_selection: sample`` (L2M's stochastic_policy) draws each token from the
+    softmax of its logits: over many copies of one history the first dimension's tokens
+    have the model's distribution, and the same generator state gives the same actions."""
+    learner = FakeMethod({**TINY, "action_selection": "sample"}).new_learner(3)
+    learner.eval()
+    one = eval_segment(make_batch(0, 1, torch.Generator().manual_seed(7)))
+    copies = 6000
+    segment = {k: v.expand(copies, *v.shape[1:]).clone() for k, v in one.items()}
+    probabilities = _first_dim_probabilities(learner, one)[0]
+    actions = learner.predict_segment(segment, generator=torch.Generator().manual_seed(1))
+    tokens = learner.tokenizer.encode(actions[:, 0])
+    empirical = torch.bincount(tokens, minlength=learner.tokenizer.bins).float() / copies
+    assert 0.5 * float((empirical - probabilities).abs().sum()) < 0.06  # total variation
+    again = learner.predict_segment(segment, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(actions, again)
+    other = learner.predict_segment(segment, generator=torch.Generator().manual_seed(2))
+    assert not torch.equal(actions, other)
+
+
+def test_mean_action_selection_acts_with_the_expected_bin_centre():
+    """``action_selection: mean``: the first dimension's action is sum_k p_k c_k over the
+    bins' centres c_k, and the next dimension is predicted after that value's token."""
+    learner = FakeMethod({**TINY, "action_selection": "mean"}).new_learner(3)
+    learner.eval()
+    segment = eval_segment(make_batch(0, 16, torch.Generator().manual_seed(7)))
+    actions = learner.predict_segment(segment)
+    probabilities = _first_dim_probabilities(learner, segment)
+    expected = (probabilities * learner.tokenizer.centres()).sum(-1)
+    assert torch.allclose(actions[:, 0], expected, atol=1e-6)
+    assert not torch.equal(
+        actions[:, 0], learner.tokenizer.decode(learner.tokenizer.encode(actions[:, 0]))
+    )
+    # the argmax learner with the same weights decodes to bin values; mean does not
+    argmax = FakeMethod(dict(TINY)).new_learner(3)
+    argmax.eval()
+    assert torch.equal(
+        argmax.predict_segment(segment),
+        argmax.tokenizer.decode(argmax.tokenizer.encode(argmax.predict_segment(segment))),
+    )
+    with pytest.raises(ValueError, match="action_selection"):
+        FakeMethod({**TINY, "action_selection": "mode"}).new_learner(3)
+
+
 def test_lora_layer_per_sample_adapters_match_a_loop():
     torch.manual_seed(0)
     for source in ("input", "output"):

@@ -329,7 +329,7 @@ class ComposedMethod(Method):
             segment["returns_to_go"] = tensor(history.returns_to_go)
         self.fast.compile(learner)
         with self.fast.autocast():
-            aligned = learner.predict_segment(segment)
+            aligned = learner.predict_segment(segment, generator=self._stream(task_id))
         aligned = aligned.float().cpu().numpy()
         history.set_last_action(aligned)
         return self.alignment.decode_actions(aligned, task_id)

@@ -58,6 +58,12 @@ class ActionTokenizer:
             values = values + 0.5 * self.width
         return torch.where(valid, values, torch.zeros_like(values))
 
+    def centres(self) -> torch.Tensor:
+        """(bins,) float32: the centre of each bin (what a token stands for on average)."""
+        return (
+            torch.arange(self.bins, dtype=torch.float32) * self.width + self.low + 0.5 * self.width
+        )
+
     def __repr__(self) -> str:
         return (
             f"ActionTokenizer(bins={self.bins}, low={self.low}, high={self.high}, "

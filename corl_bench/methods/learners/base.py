@@ -78,8 +78,11 @@ class Learner(nn.Module):
         (B,) when the task is known; ``generator`` the evaluation's noise stream."""
         raise NotImplementedError(f"learner {self.name} defines no predict")
 
-    def predict_segment(self, segment: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Actions (B, act_dim) for the current step of each history (``batch_kind`` "segments")."""
+    def predict_segment(
+        self, segment: dict[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """Actions (B, act_dim) for the current step of each history (``batch_kind``
+        "segments"); ``generator`` the evaluation's stream, for a learner that samples."""
         raise NotImplementedError(f"learner {self.name} acts on observations, not histories")
 
     def label_actions(

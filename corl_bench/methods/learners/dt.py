@@ -88,6 +88,7 @@ DEFAULTS: dict = {
     "dropout": 0.1,
     "bins": 64,
     "decode": "lower",
+    "action_selection": "argmax",  # L2M's default (deterministic); see ACTION_SELECTIONS
     "return_scale": 1.0,
     "target_return": 1.0,
     "a_pos_embds": False,  # L2M DiscreteDTModel(a_pos_embds=False): one embedding per action dim
@@ -98,6 +99,11 @@ DEFAULTS: dict = {
 }
 
 FF_SOURCES = ("output", "input")
+# how an action token is chosen from its logits at evaluation: "argmax" is L2M's default
+# (``DiscreteDTModel.get_action_from_logits``); "sample" draws it from the categorical, as
+# L2M's ``stochastic_policy`` does; "mean" (corl-bench) acts with the expected value of the
+# bins' centres and feeds that value's token to the next autoregressive step
+ACTION_SELECTIONS = ("argmax", "sample", "mean")
 INIT_STD = 0.02  # GPT-2 / HF DecisionTransformer initializer_range
 
 
@@ -265,6 +271,12 @@ class DecisionTransformerLearner(Learner):
         self.max_episode_length = int(cfg["max_episode_length"])
         self.return_scale = float(cfg["return_scale"])
         self.tokenizer = ActionTokenizer(int(cfg["bins"]), -1.0, 1.0, decode=str(cfg["decode"]))
+        self.action_selection = str(cfg["action_selection"])
+        if self.action_selection not in ACTION_SELECTIONS:
+            raise ValueError(
+                f"dt action_selection must be one of {ACTION_SELECTIONS}, "
+                f"not {self.action_selection!r}"
+            )
         self.tokens_per_step = self.act_dim + 3  # s, R, a_1..a_k, r
         dropout = float(cfg["dropout"])
 
@@ -556,10 +568,29 @@ class DecisionTransformerLearner(Learner):
             )
         return dims.bool().unsqueeze(1) & step_mask.unsqueeze(-1)
 
+    def _choose(
+        self, logits: torch.Tensor, generator: torch.Generator | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(token, value) of each row's action dimension from its (B, bins) logits, by
+        ``action_selection``; the value is the token's decoded value, except under "mean"."""
+        if self.action_selection == "argmax":
+            token = logits.argmax(dim=-1)
+            return token, self.tokenizer.decode(token).to(logits.device)
+        probabilities = logits.float().softmax(dim=-1)
+        if self.action_selection == "sample":
+            token = torch.multinomial(probabilities, 1, generator=generator)[:, 0]
+            return token, self.tokenizer.decode(token).to(logits.device)
+        centres = self.tokenizer.centres().to(device=logits.device)
+        value = (probabilities * centres).sum(dim=-1)
+        return self.tokenizer.encode(value).to(logits.device), value
+
     @torch.no_grad()
-    def predict_segment(self, segment: dict[str, torch.Tensor]) -> torch.Tensor:
+    def predict_segment(
+        self, segment: dict[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """(B, act_dim) actions in [-1, 1] for the segment's last step, one action dimension
-        after the other (argmax); non-existent dimensions come back as 0."""
+        after the other (``action_selection``: argmax by default; ``generator`` is the
+        evaluation's stream "sample" draws from); non-existent dimensions come back as 0."""
         observations = segment["observations"]
         step_mask = segment["mask"].bool()
         index = self._select(self.query_embedding(segment), training=False)
@@ -569,13 +600,15 @@ class DecisionTransformerLearner(Learner):
         zero = self.tokenizer.encode(torch.zeros(1)).item()
         tokens[:, -1] = zero  # the current step's action is what we predict (L2M: zeros until then)
         now = real[:, -1]
+        values = torch.zeros(now.shape, dtype=torch.float32, device=observations.device)
         for dim in range(self.act_dim):
             if not bool(now[:, dim].any()):
                 continue
             hidden = self._transformer(self._embed(segment, tokens), step_mask)
             logits = self.action_head(hidden[:, -1, 1 + dim])  # the token before a_dim
+            token, value = self._choose(logits, generator)
             tokens[:, -1, dim] = torch.where(
-                now[:, dim], logits.argmax(dim=-1), torch.full_like(tokens[:, -1, dim], zero)
+                now[:, dim], token, torch.full_like(tokens[:, -1, dim], zero)
             )
-        decoded = self.tokenizer.decode(tokens[:, -1]).to(observations.dtype)
-        return torch.where(now, decoded, torch.zeros_like(decoded))
+            values[:, dim] = value.float()
+        return torch.where(now, values, torch.zeros_like(values)).to(observations.dtype)
