@@ -200,3 +200,122 @@ def test_a_kept_state_past_an_undone_point_is_not_continued_from(tmp_path, monke
     method, evaluated = run(done=[2000])
     assert not method.loaded and method.trained == [1000, 1000, 3000]
     assert evaluated == [1000, 5000]
+
+
+def test_an_evaluation_only_variant_is_evaluated_on_the_rows_own_trained_state(
+    tmp_path, monkeypatch
+):
+    """``--also learner.action_selection=mean``: each point is trained once and evaluated
+    twice, as the row and as the row with the setting, which holds for that evaluation only;
+    a kept state at a point the variant lacks is evaluated there, without training."""
+    import torch
+
+    from corl_bench.protocol.evaluator import TaskScore
+
+    class Learner:
+        action_selection = "argmax"
+
+        def set_action_selection(self, rule):
+            self.action_selection = rule
+
+    class Method:
+        def __init__(self):
+            self.learner = Learner()
+            self.strategy = type("S", (), {"learners": lambda _self: [self.learner]})()
+            self.trained, self.loaded = [], False
+
+        def train_steps(self, steps):
+            self.trained.append(steps)
+            return {"loss": 0.25}
+
+        def load_state_dict(self, state):
+            self.loaded = True
+
+        def state_dict(self):
+            return {}
+
+    class Evaluator:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def evaluate_task(self, method, task):
+            score = {"argmax": 0.1, "mean": 0.3}[method.learner.action_selection]
+            return TaskScore(score=score, mean_return=1.0, episodes=1, lengths=(1,))
+
+        def close(self):
+            pass
+
+    class Task:
+        index = 0
+
+    ckpt = tmp_path / "kept.pt"
+    built, records = [], []
+
+    def build_run(name, sets, task_name, seed, budget=0):
+        built.append(Method())
+        return built[-1], None, Task(), None, {}, ckpt
+
+    monkeypatch.setattr(lb, "build_run", build_run)
+    monkeypatch.setattr(lb, "Evaluator", Evaluator)
+    monkeypatch.setattr(lb, "_plan_error", lambda *args: None)
+    monkeypatch.setattr(lb, "append_record", records.append)
+    monkeypatch.setattr(lb, "data_digest", lambda dataset_id: "0" * 12)
+    monkeypatch.setattr(lb, "study_dataset_id", lambda task, sequence: "x")
+    also = ["learner.action_selection=mean"]
+    variant = "dt [alignment.normalize=first_task, learner.action_selection=mean]"
+
+    lb.run_one(
+        "dt",
+        ("alignment.normalize=first_task",),
+        "hopper",
+        0,
+        [1000, 2000],
+        set(),
+        1,
+        lambda line: None,
+        also=also,
+    )
+    method = built[-1]
+    assert method.trained == [1000, 1000] and not method.loaded
+    assert [(r["row"], r["updates"], r["score"]) for r in records] == [
+        ("dt [alignment.normalize=first_task]", 1000, 0.1),
+        (variant, 1000, 0.3),
+        ("dt [alignment.normalize=first_task]", 2000, 0.1),
+        (variant, 2000, 0.3),
+    ]
+    assert records[1]["evaluation_only"] == also and "evaluation_only" not in records[0]
+    assert method.learner.action_selection == "argmax"  # restored after each variant
+
+    # the row has 1,000 and 2,000 (kept at 2,000); the variant only 1,000
+    records.clear()
+    torch.save(
+        {
+            "updates": 2000,
+            "train_s": 1.0,
+            "loss": 0.5,
+            "method": {},
+            "torch_rng": torch.get_rng_state(),
+        },
+        ckpt,
+    )
+    done = {("dt [alignment.normalize=first_task]", "hopper", 0, p) for p in (1000, 2000)}
+    done.add((variant, "hopper", 0, 1000))
+    lb.run_one(
+        "dt",
+        ("alignment.normalize=first_task",),
+        "hopper",
+        0,
+        [1000, 2000, 5000],
+        done,
+        1,
+        lambda line: None,
+        also=also,
+    )
+    method = built[-1]
+    assert method.loaded and method.trained == [3000]
+    assert [(r["row"], r["updates"]) for r in records] == [
+        (variant, 2000),
+        ("dt [alignment.normalize=first_task]", 5000),
+        (variant, 5000),
+    ]
+    assert records[0]["loss"] == 0.5  # the kept state's loss, not a training of this call

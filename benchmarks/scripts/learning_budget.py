@@ -24,7 +24,11 @@ a note, by any change to what the learner computes at ``quick``); the page lists
 revisions apart, as superseded, and ``--resume`` redoes their evaluations.
 
 ``--set key=value`` overrides are part of a row's identity (``diffuser-pad
-[learner.prediction=x0]`` is another row). ``run.steps_per_task`` is set to the largest
+[learner.prediction=x0]`` is another row). ``--also key=value`` adds, for a setting that
+changes only how a trained learner acts (``EVALUATION_ONLY``: the DT's
+``learner.action_selection``), a row evaluated on the very states the row trains, so that
+comparing the two costs evaluations, not trainings; from a kept state, the variant is first
+evaluated at that state's point. ``run.steps_per_task`` is set to the largest
 point, so what depends on the task's budget (QSA's fitting steps, schedules) is what a run
 with that budget would get; evaluation uses 10 episodes (``--episodes``).
 
@@ -42,6 +46,9 @@ or extended run (a larger point later) continues from its last evaluation.
     python benchmarks/scripts/learning_budget.py --resume  # the default plan, in priority order
     python benchmarks/scripts/learning_budget.py --learners bc,diffuser-pad --tasks hopper \\
         --seeds 0 --points 1000,2000 --set learner.prediction=x0
+    python benchmarks/scripts/learning_budget.py --learners dt --tasks halfcheetah --seeds 0 \\
+        --points 5000,10000 --set alignment.normalize=first_task \\
+        --also learner.action_selection=mean --resume --here
     python benchmarks/scripts/learning_budget.py --page-only
 
 Without ``--resume`` an evaluation already in the records is an error (one record per
@@ -125,6 +132,38 @@ REVISIONS: dict[str, dict[int, str]] = {
     },
     "dt": {1: "l2m's DT as of its L2M fixes"},
 }
+
+
+# Settings that change only how a trained learner acts, never its training: ``--also KEY=VALUE``
+# evaluates each point a second time with one of them, recorded as the row with the setting
+# added (``dt [..., learner.action_selection=mean]``), on the same trained state, so a
+# variant costs an evaluation, not a training. Each maps to the learners' setter.
+EVALUATION_ONLY: dict[str, str] = {"learner.action_selection": "set_action_selection"}
+
+
+def evaluation_variants(sets: tuple[str, ...], also: list[str]) -> list[tuple[str, ...]]:
+    """The row's own overrides, then one variant per ``--also`` setting."""
+    return [tuple(sets)] + [tuple(sets) + (assignment,) for assignment in also]
+
+
+def _apply_evaluation_setting(method, assignment: str | None) -> list:
+    """Apply an evaluation-only ``KEY=VALUE`` to every learner of the method (None: nothing);
+    returns what restores the previous values."""
+    if assignment is None:
+        return []
+    key, value = assignment.split("=", 1)
+    setter = EVALUATION_ONLY[key]
+    restore = []
+    for learner in method.strategy.learners():
+        previous = getattr(learner, key.split(".", 1)[1])
+        getattr(learner, setter)(value)
+        restore.append((learner, setter, previous))
+    return restore
+
+
+def _restore_evaluation_setting(restore: list) -> None:
+    for learner, setter, previous in restore:
+        getattr(learner, setter)(previous)
 
 
 def revision(record: dict) -> int:
@@ -309,8 +348,12 @@ def run_one(
     done: set,
     episodes: int,
     log,
+    also: list[str] | None = None,
 ) -> list[dict]:
-    """Train one (row, task, seed) run to max(points), evaluating at each point not in ``done``."""
+    """Train one (row, task, seed) run to max(points), evaluating at each point not in
+    ``done``, and each ``also`` variant (an evaluation-only setting) on the same state."""
+    also = list(also or [])
+    variants = evaluation_variants(sets, also)
     key = row_key(name, sets)
     budget = max(max(points), max(POINTS))
     method, handle, task, sequence, run, ckpt = build_run(name, sets, task_name, seed, budget)
@@ -323,71 +366,61 @@ def run_one(
     )
     # continue from the kept state if it lies before the first point still to do (a state
     # past an undone point, e.g. another host's point redone with --here, is not used)
-    updates, train_s = 0, 0.0
+    updates, train_s, loss = 0, 0.0, None  # loss: the last training loss (None: not known)
     rev = max(REVISIONS[name])
-    todo = [p for p in points if (key, task_name, seed, p) not in done]
+    todo = [
+        p
+        for p in points
+        if any((row_key(name, v), task_name, seed, p) not in done for v in variants)
+    ]
     if ckpt.exists() and todo:
         state = torch.load(ckpt, weights_only=False)
-        if state["updates"] < min(todo):
+        # the kept state is the one at its point: a variant still to do there is evaluated on
+        # it; a row's own point still to do there (never the case on one host) as well
+        if state["updates"] < min(todo) or (also and state["updates"] == min(todo)):
             method.load_state_dict(state["method"])
             torch.set_rng_state(state["torch_rng"])
             updates, train_s = int(state["updates"]), float(state["train_s"])
+            loss = state.get("loss")
             log(f"  continuing {key} / {task_name} / seed {seed} from {updates} updates")
     records = []
     for point in sorted(points):
-        if point <= updates:
+        if point < updates or (point == updates and point not in todo):
             continue
-        started = time.perf_counter()
-        loss = method.train_steps(point - updates)["loss"]
-        train_s += time.perf_counter() - started
-        updates = point
-        if (key, task_name, seed, point) in done:
-            continue
-        started = time.perf_counter()
-        score = evaluator.evaluate_task(method, task)
-        eval_s = time.perf_counter() - started
-        record = {
-            "row": key,
-            "learner": name,
-            "revision": rev,
-            "method": LEARNERS[name][0],
-            "overrides": sorted(sets),
-            "task": task_name,
-            "seed": seed,
-            "updates": point,
-            "score": score.score,
-            "mean_return": score.mean_return,
-            "episodes": score.episodes,
-            "loss": loss,
-            "train_s": round(train_s, 2),
-            "eval_s": round(eval_s, 2),
-            "s_per_update": train_s / point,
-            "commit": _commit(),
-            "machine": _machine(),
-            "data": data_digest(study_dataset_id(task, sequence)),
-            "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        }
-        plan = _plan_error(method, handle, task.index)
-        if plan is not None:
-            record.update({k: round(v, 4) for k, v in plan.items()})
-        append_record(record)
-        records.append(record)
-        log(
-            f"  {key} / {task_name} / seed {seed} / {point}: score {score.score:.3f} "
-            f"(return {score.mean_return:.0f}), {train_s / point * 1000:.0f} ms/update, "
-            f"eval {eval_s:.0f} s"
-            + (
-                f", plan error {plan['plan_error']:.3f} (no change {plan['no_change_error']:.3f})"
-                if plan
-                else ""
+        if point > updates:
+            started = time.perf_counter()
+            loss = method.train_steps(point - updates)["loss"]
+            train_s += time.perf_counter() - started
+            updates = point
+        for variant, extra in zip(variants, [None, *also]):
+            variant_key = row_key(name, variant)
+            if (variant_key, task_name, seed, point) in done:
+                continue
+            record = _evaluate_point(
+                method,
+                evaluator,
+                task,
+                task_name,
+                sequence,
+                handle,
+                name,
+                variant,
+                extra,
+                seed,
+                point,
+                loss,
+                train_s,
+                rev,
+                log,
             )
-        )
+            records.append(record)
         if updates < budget:  # a run that reached the budget is never continued
             ckpt.parent.mkdir(parents=True, exist_ok=True)
             torch.save(
                 {
                     "updates": updates,
                     "train_s": train_s,
+                    "loss": loss,
                     "method": method.state_dict(),
                     "torch_rng": torch.get_rng_state(),
                 },
@@ -397,6 +430,74 @@ def run_one(
             ckpt.unlink(missing_ok=True)
     evaluator.close()
     return records
+
+
+def _evaluate_point(
+    method,
+    evaluator,
+    task,
+    task_name,
+    sequence,
+    handle,
+    name,
+    sets,
+    extra,
+    seed,
+    point,
+    loss,
+    train_s,
+    rev,
+    log,
+) -> dict:
+    """Evaluate the trained state at ``point`` as the row ``name [sets]`` (``extra``: the
+    evaluation-only setting the variant adds, applied for this evaluation only); append
+    and return its record."""
+    key = row_key(name, sets)
+    restore = _apply_evaluation_setting(method, extra)
+    try:
+        started = time.perf_counter()
+        score = evaluator.evaluate_task(method, task)
+        eval_s = time.perf_counter() - started
+    finally:
+        _restore_evaluation_setting(restore)
+    record = {
+        "row": key,
+        "learner": name,
+        "revision": rev,
+        "method": LEARNERS[name][0],
+        "overrides": sorted(sets),
+        "task": task_name,
+        "seed": seed,
+        "updates": point,
+        "score": score.score,
+        "mean_return": score.mean_return,
+        "episodes": score.episodes,
+        "loss": loss,
+        "train_s": round(train_s, 2),
+        "eval_s": round(eval_s, 2),
+        "s_per_update": train_s / point,
+        "commit": _commit(),
+        "machine": _machine(),
+        "data": data_digest(study_dataset_id(task, sequence)),
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+    }
+    if extra is not None:
+        record["evaluation_only"] = [extra]
+    plan = _plan_error(method, handle, task.index)
+    if plan is not None:
+        record.update({k: round(v, 4) for k, v in plan.items()})
+    append_record(record)
+    log(
+        f"  {key} / {task_name} / seed {seed} / {point}: score {score.score:.3f} "
+        f"(return {score.mean_return:.0f}), {train_s / point * 1000:.0f} ms/update, "
+        f"eval {eval_s:.0f} s"
+        + (
+            f", plan error {plan['plan_error']:.3f} (no change {plan['no_change_error']:.3f})"
+            if plan
+            else ""
+        )
+    )
+    return record
 
 
 # ------------------------------------------------------------------------------------------
@@ -704,6 +805,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="card override for every selected learner (part of the row's name)",
     )
+    parser.add_argument(
+        "--also",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="evaluate each point again with this evaluation-only setting "
+        f"({', '.join(EVALUATION_ONLY)}), as its own row, on the same trained state",
+    )
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument(
         "--resume", action="store_true", help="skip evaluations already in the records"
@@ -735,6 +844,12 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         torch.set_num_threads(int(os.environ.get("CORL_BENCH_THREADS", "1")))
         plan = _plan_from_args(args)
+        for assignment in args.also:
+            if assignment.split("=", 1)[0] not in EVALUATION_ONLY or "=" not in assignment:
+                raise UsageError(
+                    f"--also {assignment!r}: only an evaluation-only KEY=VALUE "
+                    f"({', '.join(EVALUATION_ONLY)})"
+                )
         tasks = (
             [t.strip() for t in args.tasks.split(",")]
             if args.tasks
@@ -751,8 +866,9 @@ def main(argv: list[str] | None = None) -> int:
             if current(r) and (not args.here or host(r) == here)
         }
         wanted = {
-            (row_key(name, sets), task, seed, p)
+            (row_key(name, variant), task, seed, p)
             for name, sets, seeds, points, only in plan
+            for variant in evaluation_variants(sets, args.also)
             for seed in seeds
             for task in tasks
             if only is None or task in only
@@ -767,7 +883,14 @@ def main(argv: list[str] | None = None) -> int:
             key = row_key(name, sets)
             for seed in seeds:
                 for task in [t for t in tasks if only is None or t in only]:
-                    todo = [p for p in points if (key, task, seed, p) not in done]
+                    todo = [
+                        p
+                        for p in points
+                        if any(
+                            (row_key(name, v), task, seed, p) not in done
+                            for v in evaluation_variants(sets, args.also)
+                        )
+                    ]
                     if not todo:
                         continue
                     print(
@@ -783,6 +906,7 @@ def main(argv: list[str] | None = None) -> int:
                         done,
                         args.episodes,
                         lambda line: print(line, flush=True),
+                        also=args.also,
                     ):
                         done.add((record["row"], record["task"], record["seed"], record["updates"]))
                     refresh_page()

@@ -271,12 +271,7 @@ class DecisionTransformerLearner(Learner):
         self.max_episode_length = int(cfg["max_episode_length"])
         self.return_scale = float(cfg["return_scale"])
         self.tokenizer = ActionTokenizer(int(cfg["bins"]), -1.0, 1.0, decode=str(cfg["decode"]))
-        self.action_selection = str(cfg["action_selection"])
-        if self.action_selection not in ACTION_SELECTIONS:
-            raise ValueError(
-                f"dt action_selection must be one of {ACTION_SELECTIONS}, "
-                f"not {self.action_selection!r}"
-            )
+        self.set_action_selection(cfg["action_selection"])
         self.tokens_per_step = self.act_dim + 3  # s, R, a_1..a_k, r
         dropout = float(cfg["dropout"])
 
@@ -567,6 +562,17 @@ class DecisionTransformerLearner(Learner):
                 observations.shape[0], self.act_dim, dtype=torch.bool, device=observations.device
             )
         return dims.bool().unsqueeze(1) & step_mask.unsqueeze(-1)
+
+    def set_action_selection(self, rule: str) -> None:
+        """How evaluation picks each action token (``ACTION_SELECTIONS``); it never enters
+        training, so a trained learner can be evaluated under each rule."""
+        rule = str(rule)
+        if rule not in ACTION_SELECTIONS:
+            raise ValueError(
+                f"dt action_selection must be one of {ACTION_SELECTIONS}, not {rule!r}"
+            )
+        self.action_selection = rule
+        self.config = {**self.config, "action_selection": rule}
 
     def _choose(
         self, logits: torch.Tensor, generator: torch.Generator | None
