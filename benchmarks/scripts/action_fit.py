@@ -18,6 +18,11 @@ sampler, from a fixed seed), on the action dimensions the task has:
   as in training; at evaluation the DT decodes its own), decoded to its bin's value, on every
   real step of each 5-step segment.
 
+For ``dt`` it also prints the error of the expected bin centre (``action_selection:
+mean``) and the share of argmax tokens that are one of the two end bins, beside the data's
+own share: uniform bins put every saturated action into those two, so a DT whose
+distributions are still broad has its mode there far more often than the data.
+
 The error is in the data's action units ([-1, 1]); a 64-bin token's quantization alone is at
 most 1/32. It is an in-sample fit error, not a held-out one. Nothing is written: it prints one
 line per point. Hours of one core are not needed: 2000 DT updates take minutes.
@@ -51,8 +56,10 @@ SAMPLES = 1024
 LEARNERS = ("bc", "dt")
 
 
-def action_error(learner, batch: dict[str, torch.Tensor]) -> float:
-    """Mean |a_hat - a| over the real action dimensions (and real steps of a segment)."""
+def action_error(learner, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+    """Mean |a_hat - a| over the real action dimensions (and real steps of a segment); for
+    the DT also with the expected bin centre as the action (``action_selection: mean``),
+    and how often the argmax token and the data's token are one of the two end bins."""
     learner.eval()
     with torch.no_grad():
         if "mask" in batch:  # a DT segment batch
@@ -61,12 +68,26 @@ def action_error(learner, batch: dict[str, torch.Tensor]) -> float:
                 batch["actions"], batch["action_mask"] > 0, batch["mask"]
             )
             logits = learner.action_logits(batch, tokens, training=False)
-            predicted = learner.tokenizer.decode(logits.argmax(dim=-1)).to(batch["actions"].dtype)
+            argmax = logits.argmax(dim=-1)
+            predicted = learner.tokenizer.decode(argmax).to(batch["actions"].dtype)
+            centres = learner.tokenizer.centres()
+            expected = (logits.float().softmax(dim=-1) * centres).sum(dim=-1)
+            ends = (0, learner.tokenizer.bins - 1)
+            out = {
+                "mean_error": float((expected - batch["actions"]).abs()[valid].mean()),
+                "end_bins_argmax": float(
+                    torch.isin(argmax[valid], torch.tensor(ends)).float().mean()
+                ),
+                "end_bins_data": float(
+                    torch.isin(tokens[valid], torch.tensor(ends)).float().mean()
+                ),
+            }
         else:
             valid = batch["action_mask"] > 0
             predicted = learner(batch["observations"], batch["task"])
+            out = {}
     learner.train()
-    return float((predicted - batch["actions"]).abs()[valid].mean())
+    return {"error": float((predicted - batch["actions"]).abs()[valid].mean()), **out}
 
 
 def fit_curve(name: str, task_name: str, seed: int, points: list[int], sets: list[str]):
@@ -89,9 +110,16 @@ def fit_curve(name: str, task_name: str, seed: int, points: list[int], sets: lis
     for point in points:
         loss = method.train_steps(point - updates)["loss"]
         updates = point
+        fit = action_error(learner, fixed)
+        extra = (
+            f", mean-decoded {fit['mean_error']:.4f}; end bins: argmax "
+            f"{fit['end_bins_argmax']:.3f}, data {fit['end_bins_data']:.3f}"
+            if "mean_error" in fit
+            else ""
+        )
         print(
             f"{name:>3} {task_name} seed {seed} {point:>6} updates: loss {loss:.4f}, "
-            f"action error {action_error(learner, fixed):.4f} "
+            f"action error {fit['error']:.4f}{extra} "
             f"({time.perf_counter() - started:.0f} s)",
             flush=True,
         )
