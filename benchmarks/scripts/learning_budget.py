@@ -504,9 +504,10 @@ def _evaluate_point(
 # the page
 # ------------------------------------------------------------------------------------------
 def _row_order(key: str) -> tuple:
-    """Rows in LEARNERS' order, each learner's variants after it by name."""
+    """Rows in LEARNERS' order, each learner's variants after it by name (a row's
+    evaluation-only variants right after it: ``dt [a]`` before ``dt [a, b]``)."""
     name = key.split(" ")[0]
-    return (list(LEARNERS).index(name) if name in LEARNERS else 99, key)
+    return (list(LEARNERS).index(name) if name in LEARNERS else 99, key.rstrip("]"))
 
 
 def _cell(values: list[float]) -> str:
@@ -695,7 +696,10 @@ def render_page(records: list[dict]) -> str:
         "of its first task; `dt` = l2m's Decision Transformer on its first-task backbone, "
         "`dt [strategy.backbone=pretrained]` on a backbone pre-trained on d4rl-m's random and "
         "expert levels (`corl-bench pretrain --method l2m --on d4rl-disjoint-levels`), frozen, "
-        "the task learned by its modulator. Brackets: `--set` overrides.",
+        "the task learned by its modulator. Brackets: `--set` overrides; a row whose brackets "
+        "add an evaluation-only setting (`learner.action_selection`: how the DT picks each "
+        "action token; argmax is L2M's and the card's) was evaluated on the very trained "
+        "states of the row without it (`--also`), so the two differ only in how they act.",
         "",
     ]
     live = [r for r in records if current(r)]
