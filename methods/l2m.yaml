@@ -73,6 +73,9 @@ presets:
 # Neither a higher rate nor no dropout closes that (`--learners dt --points 250,500 --set
 # learner.lr=1.5e-3`: 0.475 at 500; `--set learner.dropout=0.0`: 0.479), so quick keeps L2M's
 # dropout and this rate, and the DT's route to its tasks is the pre-trained backbone L2M assumes.
+# Alone it learns HalfCheetah between 5,000 and 10,000 updates (0.196 at 10,000, BC 0.233), and
+# argmax costs it there: the same weights score 0.251 acting with the expected bin centre
+# (learner.action_selection: mean); docs/methods/l2m.md, "Choosing the action token".
 deviations:
   - "backbone first-task: without pre-training data the backbone is trained on the first task and then frozen; L2M pre-trains it for 1M steps on tasks outside the sequence"
   - "--task-agnostic with per-task target returns (d4rl-*): the method gets no task id, so each sample is conditioned on the target of its matched modulator (the target of the task that selected that modulator most; a modulator no task trained falls back to the highest target); L2M's evaluation knows the environment and sets its target from it even when it picks modulators by key matching"
