@@ -137,34 +137,36 @@ def test_a_page_refresh_waits_for_the_other_writer_and_reads_every_record(tmp_pa
     assert json.loads(lb.RECORDS.read_text().splitlines()[1])["score"] == 0.333
 
 
-def test_a_kept_state_past_an_undone_point_is_not_continued_from(tmp_path, monkeypatch):
-    """A run kept at 2,000 updates continues from there when only 5,000 is still to do; when
-    1,000 is to do as well (another host's record, redone with --here), it starts afresh,
-    else 1,000 would never be evaluated."""
-    import torch
+class _StudyMethod:
+    """What run_one reads from a method: training, state, and its learners."""
 
+    def __init__(self, loss=0.0, learner=None):
+        self.loaded, self.trained, self.loss = False, [], loss
+        self.learner = learner
+        self.strategy = type("S", (), {"learners": lambda _self: [self.learner]})()
+
+    def train_steps(self, steps):
+        self.trained.append(steps)
+        return {"loss": self.loss}
+
+    def load_state_dict(self, state):
+        self.loaded = True
+
+    def state_dict(self):
+        return {}
+
+
+def _stub_study(monkeypatch, ckpt, records, make_method, score=lambda method: 0.5):
+    """run_one without a real run: ``make_method()`` for each build, ``score(method)`` for
+    each evaluation, records appended to ``records``; returns the list of methods built."""
     from corl_bench.protocol.evaluator import TaskScore
-
-    class Method:
-        def __init__(self):
-            self.loaded, self.trained = False, []
-
-        def train_steps(self, steps):
-            self.trained.append(steps)
-            return {"loss": 0.0}
-
-        def load_state_dict(self, state):
-            self.loaded = True
-
-        def state_dict(self):
-            return {}
 
     class Evaluator:
         def __init__(self, *args, **kwargs):
             pass
 
         def evaluate_task(self, method, task):
-            return TaskScore(score=0.5, mean_return=1.0, episodes=1, lengths=(1,))
+            return TaskScore(score=score(method), mean_return=1.0, episodes=1, lengths=(1,))
 
         def close(self):
             pass
@@ -172,20 +174,30 @@ def test_a_kept_state_past_an_undone_point_is_not_continued_from(tmp_path, monke
     class Task:
         index = 0
 
-    ckpt = tmp_path / "kept.pt"
     built = []
 
     def build_run(name, sets, task_name, seed, budget=0):
-        built.append(Method())
+        built.append(make_method())
         return built[-1], None, Task(), None, {}, ckpt
 
-    records = []
     monkeypatch.setattr(lb, "build_run", build_run)
     monkeypatch.setattr(lb, "Evaluator", Evaluator)
     monkeypatch.setattr(lb, "_plan_error", lambda *args: None)
     monkeypatch.setattr(lb, "append_record", records.append)
     monkeypatch.setattr(lb, "data_digest", lambda dataset_id: "0" * 12)
     monkeypatch.setattr(lb, "study_dataset_id", lambda task, sequence: "x")
+    return built
+
+
+def test_a_kept_state_past_an_undone_point_is_not_continued_from(tmp_path, monkeypatch):
+    """A run kept at 2,000 updates continues from there when only 5,000 is still to do; when
+    1,000 is to do as well (another host's record, redone with --here), it starts afresh,
+    else 1,000 would never be evaluated."""
+    import torch
+
+    ckpt = tmp_path / "kept.pt"
+    records = []
+    built = _stub_study(monkeypatch, ckpt, records, _StudyMethod)
 
     def run(done):
         records.clear()
@@ -210,57 +222,21 @@ def test_an_evaluation_only_variant_is_evaluated_on_the_rows_own_trained_state(
     a kept state at a point the variant lacks is evaluated there, without training."""
     import torch
 
-    from corl_bench.protocol.evaluator import TaskScore
-
     class Learner:
         action_selection = "argmax"
 
         def set_action_selection(self, rule):
             self.action_selection = rule
 
-    class Method:
-        def __init__(self):
-            self.learner = Learner()
-            self.strategy = type("S", (), {"learners": lambda _self: [self.learner]})()
-            self.trained, self.loaded = [], False
-
-        def train_steps(self, steps):
-            self.trained.append(steps)
-            return {"loss": 0.25}
-
-        def load_state_dict(self, state):
-            self.loaded = True
-
-        def state_dict(self):
-            return {}
-
-    class Evaluator:
-        def __init__(self, *args, **kwargs):
-            pass
-
-        def evaluate_task(self, method, task):
-            score = {"argmax": 0.1, "mean": 0.3}[method.learner.action_selection]
-            return TaskScore(score=score, mean_return=1.0, episodes=1, lengths=(1,))
-
-        def close(self):
-            pass
-
-    class Task:
-        index = 0
-
     ckpt = tmp_path / "kept.pt"
-    built, records = [], []
-
-    def build_run(name, sets, task_name, seed, budget=0):
-        built.append(Method())
-        return built[-1], None, Task(), None, {}, ckpt
-
-    monkeypatch.setattr(lb, "build_run", build_run)
-    monkeypatch.setattr(lb, "Evaluator", Evaluator)
-    monkeypatch.setattr(lb, "_plan_error", lambda *args: None)
-    monkeypatch.setattr(lb, "append_record", records.append)
-    monkeypatch.setattr(lb, "data_digest", lambda dataset_id: "0" * 12)
-    monkeypatch.setattr(lb, "study_dataset_id", lambda task, sequence: "x")
+    records = []
+    built = _stub_study(
+        monkeypatch,
+        ckpt,
+        records,
+        lambda: _StudyMethod(loss=0.25, learner=Learner()),
+        score=lambda method: {"argmax": 0.1, "mean": 0.3}[method.learner.action_selection],
+    )
     also = ["learner.action_selection=mean"]
     variant = "dt [alignment.normalize=first_task, learner.action_selection=mean]"
 
