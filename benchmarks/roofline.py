@@ -79,16 +79,16 @@ def _diffuser(size: str):
     return lambda part: diffuser_call(diffuser_learner(size), part)
 
 
-def _dt(part: str):
+def _dt(part: str, envs: int = ENVS):
     """l2m's Decision Transformer as the quick preset trains it on d4rl-m (its card's quick
-    learner settings and batch, the sequence's padded widths)."""
+    learner settings and batch, the sequence's padded widths); acting for ``envs`` envs."""
     from corl_bench.methods.learners.dt import DecisionTransformerLearner
 
     config = _config("l2m")["learner"]
     context = int(config["context"])
     torch.manual_seed(0)
     learner = DecisionTransformerLearner(OBS, ACT, TASKS, config)
-    rows = ENVS if part == "act" else int(config["batch_size"])
+    rows = envs if part == "act" else int(config["batch_size"])
     g = torch.Generator().manual_seed(0)
     segment = {
         "observations": torch.randn(rows, context, OBS, generator=g),

@@ -53,8 +53,12 @@ def test_dt_update(benchmark, size):
     benchmark.extra_info["parameters"] = sum(p.numel() for p in learner.parameters())
 
 
+@pytest.mark.parametrize("cache_keys", [True, False], ids=["cached", "recompute"])
 @pytest.mark.parametrize("num_envs", [1, 10])
-def test_dt_act(benchmark, num_envs):
+def test_dt_act(benchmark, num_envs, cache_keys, monkeypatch):
+    """``recompute``: the whole context through the blocks for every action dimension, as
+    L2M's code; ``cached``: each dimension from the context's cached keys and values."""
+    monkeypatch.setattr(DecisionTransformerLearner, "cache_keys", cache_keys)
     torch.manual_seed(0)
     learner = DecisionTransformerLearner(
         OBS, ACT, 10, {**SIZES["quick"], "context": CONTEXT}

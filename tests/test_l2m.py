@@ -318,6 +318,53 @@ def test_mean_action_selection_acts_with_the_expected_bin_centre():
         FakeMethod({**TINY, "action_selection": "mode"}).new_learner(3)
 
 
+def _full_logits(learner, segment, tokens, dim):
+    """The logits of the current step's dimension ``dim`` from the whole context."""
+    hidden = learner._transformer(learner._embed(segment, tokens), segment["mask"].bool())
+    return learner.action_head(hidden[:, -1, 1 + dim])
+
+
+@pytest.mark.parametrize("pool", [False, True])
+def test_cached_decoding_gives_the_logits_of_the_whole_context(continual, pool, monkeypatch):
+    """Acting puts each token of the context through the blocks once and decodes each
+    action dimension from the cached keys and values: every dimension's logits equal the
+    whole context's recomputed (left-padded steps, per-sample adapters, a first dimension
+    the task lacks), and the actions equal those of the full recomputation."""
+    learner = continual.learner if pool else FakeMethod(dict(TINY)).new_learner(3)
+    learner.eval()
+    segment = eval_segment(make_batch(0, 16, torch.Generator().manual_seed(7)))
+    assert not bool(segment["mask"].all())  # some rows start with padded steps
+    if pool:  # two tasks' states: the rows pick different adapters
+        other = eval_segment(make_batch(1, 16, torch.Generator().manual_seed(8)))
+        segment = {k: torch.cat([segment[k], other[k]]) for k in segment}
+    index = learner._select(learner.query_embedding(segment), training=False)
+    if pool:
+        assert len(set(index.tolist())) > 1
+    segment = {**segment, "returns_to_go": learner.evaluation_returns(segment, index)}
+    real = learner._eval_action_dims(segment, index)
+    tokens = learner.action_tokens(segment["actions"], real, segment["mask"])
+    tokens[:, -1] = learner.tokenizer.encode(torch.zeros(1)).item()
+    with torch.no_grad():
+        logits_of = learner._cached_logits(segment, tokens)
+        for dim in range(1, ACT):  # dimension 0 skipped, as a task without it would
+            cached = logits_of(dim)
+            assert torch.allclose(cached, _full_logits(learner, segment, tokens, dim), atol=1e-5)
+            tokens[:, -1, dim] = cached.argmax(-1)  # what acting writes before the next one
+    segment = eval_segment(make_batch(0, 16, torch.Generator().manual_seed(9)))
+    try:
+        for rule in ("argmax", "mean", "sample"):
+            learner.set_action_selection(rule)
+            actions = {}
+            for cache in (True, False):
+                monkeypatch.setattr(DecisionTransformerLearner, "cache_keys", cache)
+                actions[cache] = learner.predict_segment(
+                    segment, generator=torch.Generator().manual_seed(1)
+                )
+            assert torch.allclose(actions[True], actions[False], atol=1e-5), rule
+    finally:
+        learner.set_action_selection("argmax")
+
+
 def test_lora_layer_per_sample_adapters_match_a_loop():
     torch.manual_seed(0)
     for source in ("input", "output"):

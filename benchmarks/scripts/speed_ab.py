@@ -18,8 +18,13 @@ machine the ratio of the medians means something where wall times do not. Pairs:
 - ``eval``: an evaluation of a diffusion policy (ewc at quick, d4rl-m, 5 envs per task,
   episodes cut to 40 steps), one task after the other against all tasks in one batched call
   per env step; CPU seconds per env step (the simulator's included).
+- ``dt``: l2m's quick Decision Transformer acting (one ``predict_segment`` for ``--envs``
+  envs, d4rl-m's 6 padded action dimensions) with each action dimension decoded from the
+  cached keys and values of the context, against the whole context through the blocks
+  again for every dimension (``DecisionTransformerLearner.cache_keys``); with the
+  roofline fraction of each (the full recomputation's FLOPs over the matmul rate).
 
-    python benchmarks/scripts/speed_ab.py unet|masks|eval [--rounds 8] [--ema-every-update]
+    python benchmarks/scripts/speed_ab.py unet|masks|eval|dt [--rounds 8] [--ema-every-update]
         [--envs N]
 """
 
@@ -90,6 +95,40 @@ def unet(rounds: int, envs: int = 5) -> None:
         )
 
 
+@contextlib.contextmanager
+def _dt_cache(on: bool):
+    from corl_bench.methods.learners.dt import DecisionTransformerLearner
+
+    saved = DecisionTransformerLearner.cache_keys
+    DecisionTransformerLearner.cache_keys = on
+    try:
+        yield
+    finally:
+        DecisionTransformerLearner.cache_keys = saved
+
+
+def dt(rounds: int, envs: int = 5) -> None:
+    call = roofline._dt("act", envs=envs)
+    with _dt_cache(False):
+        call()
+        work = roofline.flops(call)
+    calls = {
+        f"act {'after' if on else 'before'}": (call, lambda on=on: _dt_cache(on))
+        for on in (False, True)
+    }
+    mm, mm_work = roofline.matmul_call()
+    calls["matmul 512"] = (mm, contextlib.nullcontext)
+    medians = _interleaved(calls, rounds)
+    rate = mm_work / medians.pop("matmul 512")
+    before, after = medians["act before"], medians["act after"]
+    print(f"fp32 512x512 matmul: {rate / 1e9:.1f} GFLOP/s")
+    print(
+        f"   act: before {before * 1e3:8.1f} ms ({work / before / rate:4.0%} of matmul), "
+        f"after {after * 1e3:8.1f} ms, x{before / after:.2f} "
+        f"({work / 1e6:.0f} MFLOP recomputed, {envs} envs)"
+    )
+
+
 def masks(rounds: int, ema_every_update: bool = False) -> None:
     from calls import DIFFUSER_SIZES, diffuser_batch, diffuser_learner, diffuser_update
     from test_bench_diffuser import masked_update
@@ -145,18 +184,22 @@ def evaluation(rounds: int) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("pair", choices=["unet", "masks", "eval"])
+    parser.add_argument("pair", choices=["unet", "masks", "eval", "dt"])
     parser.add_argument("--rounds", type=int, default=8)
     parser.add_argument(
         "--ema-every-update", action="store_true", help="masks: ema_start 0, ema_every 1"
     )
-    parser.add_argument("--envs", type=int, default=5, help="unet: envs of the action generation")
+    parser.add_argument(
+        "--envs", type=int, default=5, help="unet, dt: envs of the action generation"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.pair == "masks":
         masks(args.rounds, args.ema_every_update)
     elif args.pair == "unet":
         unet(args.rounds, args.envs)
+    elif args.pair == "dt":
+        dt(args.rounds, args.envs)
     else:
         evaluation(args.rounds)
 

@@ -23,8 +23,11 @@ transformers library:
 - action dimension j is predicted from the token before it (R predicts a_1, a_1 predicts
   a_2, ...): a linear head to 64 logits, cross-entropy averaged over the real action
   tokens; padded dimensions and padded (left) steps get no loss.
-- inference is autoregressive over the action dimensions only (one forward per dimension,
-  argmax each time, batched over envs), as ``DiscreteDecisionTransformerSb3.get_action_pred``.
+- inference is autoregressive over the action dimensions only (one prediction per dimension,
+  argmax each time, batched over envs), as ``DiscreteDecisionTransformerSb3.get_action_pred``;
+  L2M runs the whole context through the model for each dimension, here the context goes
+  through once and each dimension adds its new tokens to the cached keys and values (the
+  same logits to float rounding: attention is causal).
 
 Modulation hook (for the ``modulation_pool`` strategy): the attention Q and V projections
 and the MLP up-projection are :class:`LoRALinear` wrappers of plain ``nn.Linear`` layers.
@@ -203,13 +206,22 @@ class CausalSelfAttention(nn.Module):
         self.attn_dropout = float(dropout)
         self.resid_dropout = nn.Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, allowed: torch.Tensor, cache: dict | None = None
+    ) -> torch.Tensor:
+        """``allowed``: (B, 1, queries, keys). With a ``cache`` (a dict, empty at first), the
+        tokens of ``x`` come after those whose keys and values it holds, and it is extended
+        with theirs: incremental decoding, the same attention as over the whole sequence."""
         batch, length, hidden = x.shape
 
         def split(t):
             return t.view(batch, length, self.heads, hidden // self.heads).transpose(1, 2)
 
         q, k, v = split(self.q(x)), split(self.k(x)), split(self.v(x))
+        if cache is not None:
+            if cache:
+                k, v = torch.cat([cache["k"], k], dim=2), torch.cat([cache["v"], v], dim=2)
+            cache["k"], cache["v"] = k, v
         out = F.scaled_dot_product_attention(
             q, k, v, attn_mask=allowed, dropout_p=self.attn_dropout if self.training else 0.0
         )
@@ -239,8 +251,10 @@ class Block(nn.Module):
         self.ln_2 = nn.LayerNorm(hidden)
         self.mlp = MLP(hidden, dropout)
 
-    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
-        x = x + self.attn(self.ln_1(x), allowed)
+    def forward(
+        self, x: torch.Tensor, allowed: torch.Tensor, cache: dict | None = None
+    ) -> torch.Tensor:
+        x = x + self.attn(self.ln_1(x), allowed, cache)
         return x + self.mlp(self.ln_2(x))
 
 
@@ -257,6 +271,11 @@ def _largest_divisor_at_most(width: int, limit: int) -> int:
 @register_learner("dt")
 class DecisionTransformerLearner(Learner):
     batch_kind = "segments"
+    # acting decodes each action dimension from cached keys and values (``_cached_logits``)
+    # instead of the whole context again per dimension: the same logits to float rounding,
+    # 1 + act_dim tokens through the blocks per step instead of act_dim x the context's;
+    # False restores the full recomputation (``benchmarks/scripts/speed_ab.py dt``)
+    cache_keys = True
 
     def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, config: dict):
         super().__init__()
@@ -439,18 +458,30 @@ class DecisionTransformerLearner(Learner):
         weight = step_mask.to(tokens.dtype).unsqueeze(-1)
         return (tokens[:, :, 0] * weight).sum(dim=1) / weight.sum(dim=1).clamp_min(1.0)
 
+    @staticmethod
+    def _allowed(real: torch.Tensor, start: int, stop: int) -> torch.Tensor:
+        """(B, 1, stop - start, stop): which keys 0 .. stop-1 the queries start .. stop-1
+        attend to, given ``real`` (B, L) tokens: a token sees earlier real tokens and itself
+        (a padded token sees only itself: no NaN)."""
+        queries = torch.arange(start, stop, device=real.device).unsqueeze(1)
+        keys = torch.arange(stop, device=real.device).unsqueeze(0)
+        allowed = ((keys <= queries).unsqueeze(0) & real[:, None, :stop]) | (keys == queries)
+        return allowed.unsqueeze(1)
+
+    def _blocks(
+        self, x: torch.Tensor, allowed: torch.Tensor, caches: list[dict] | None = None
+    ) -> torch.Tensor:
+        for index, block in enumerate(self.blocks):
+            x = block(x, allowed, None if caches is None else caches[index])
+        return self.ln_f(x)
+
     def _transformer(self, tokens: torch.Tensor, step_mask: torch.Tensor) -> torch.Tensor:
         batch, steps, per_step, hidden = tokens.shape
         length = steps * per_step
         x = self.drop(tokens.reshape(batch, length, hidden) + self.position_bias)
         real = step_mask.bool().repeat_interleave(per_step, dim=1)  # (B, L)
-        eye = torch.eye(length, dtype=torch.bool, device=x.device)
-        causal = torch.ones(length, length, dtype=torch.bool, device=x.device).tril()
-        # a token sees earlier real tokens and itself (a padded token sees only itself: no NaN)
-        allowed = ((causal.unsqueeze(0) & real.unsqueeze(1)) | eye).unsqueeze(1)
-        for block in self.blocks:
-            x = block(x, allowed)
-        return self.ln_f(x).view(batch, steps, per_step, hidden)
+        hidden_states = self._blocks(x, self._allowed(real, 0, length))
+        return hidden_states.view(batch, steps, per_step, hidden)
 
     def _select(self, query: torch.Tensor, training: bool, action_mask=None) -> torch.Tensor | None:
         if self.selector is None:
@@ -590,6 +621,42 @@ class DecisionTransformerLearner(Learner):
         value = (probabilities * centres).sum(dim=-1)
         return self.tokenizer.encode(value).to(logits.device), value
 
+    def _cached_logits(self, segment: dict[str, torch.Tensor], tokens: torch.Tensor):
+        """``logits(dim)``: the (B, bins) logits of the current step's action dimension
+        ``dim`` from the token before it, each token of the context through the blocks once.
+
+        Attention is causal, so the hidden state of the token before a_dim depends on the
+        tokens up to it only: the context up to the current step's return token goes through
+        once (its keys and values kept per block), then each call adds the tokens from there
+        to the one before a_dim (the action tokens chosen since, read from ``tokens``, which
+        the caller fills in as it decides). ``dim`` must grow from call to call."""
+        step_mask = segment["mask"].bool()
+        batch, steps = step_mask.shape
+        per_step = self.tokens_per_step
+        real = step_mask.repeat_interleave(per_step, dim=1)  # (B, L)
+        current_step = (steps - 1) * per_step  # the position of the current step's state token
+        caches: list[dict] = [{} for _ in self.blocks]
+        current = {
+            key: segment[key][:, -1:]
+            for key in ("observations", "timesteps", "returns_to_go", "rewards")
+        }
+        done = 0  # the positions whose keys and values the caches hold
+
+        def logits(dim: int) -> torch.Tensor:
+            nonlocal done
+            stop = current_step + 2 + dim  # through the token before a_dim
+            if done <= current_step:  # the context, the current step's state and return
+                x = self._embed(segment, tokens).reshape(batch, steps * per_step, -1)[:, :stop]
+            else:  # the current step again: its action tokens were chosen since
+                x = self._embed(current, tokens[:, -1:]).reshape(batch, per_step, -1)
+                x = x[:, done - current_step : stop - current_step]
+            x = self.drop(x + self.position_bias)
+            hidden = self._blocks(x, self._allowed(real, done, stop), caches)
+            done = stop
+            return self.action_head(hidden[:, -1])
+
+        return logits
+
     @torch.no_grad()
     def predict_segment(
         self, segment: dict[str, torch.Tensor], generator: torch.Generator | None = None
@@ -607,11 +674,15 @@ class DecisionTransformerLearner(Learner):
         tokens[:, -1] = zero  # the current step's action is what we predict (L2M: zeros until then)
         now = real[:, -1]
         values = torch.zeros(now.shape, dtype=torch.float32, device=observations.device)
+        logits_of = self._cached_logits(segment, tokens) if self.cache_keys else None
         for dim in range(self.act_dim):
             if not bool(now[:, dim].any()):
                 continue
-            hidden = self._transformer(self._embed(segment, tokens), step_mask)
-            logits = self.action_head(hidden[:, -1, 1 + dim])  # the token before a_dim
+            if logits_of is not None:
+                logits = logits_of(dim)
+            else:  # the whole context again for every dimension
+                hidden = self._transformer(self._embed(segment, tokens), step_mask)
+                logits = self.action_head(hidden[:, -1, 1 + dim])  # the token before a_dim
             token, value = self._choose(logits, generator)
             tokens[:, -1, dim] = torch.where(
                 now[:, dim], token, torch.full_like(tokens[:, -1, dim], zero)
