@@ -383,6 +383,58 @@ def run_one(
             updates, train_s = int(state["updates"]), float(state["train_s"])
             loss = state.get("loss")
             log(f"  continuing {key} / {task_name} / seed {seed} from {updates} updates")
+
+    def evaluate(sets, extra, point: int, loss, train_s: float) -> dict:
+        """Evaluate the trained state at ``point`` as the row ``name [sets]`` (``extra``: the
+        evaluation-only setting the variant adds, applied for this evaluation only); append
+        and return its record."""
+        key = row_key(name, sets)
+        restore = _apply_evaluation_setting(method, extra)
+        try:
+            started = time.perf_counter()
+            score = evaluator.evaluate_task(method, task)
+            eval_s = time.perf_counter() - started
+        finally:
+            _restore_evaluation_setting(restore)
+        record = {
+            "row": key,
+            "learner": name,
+            "revision": rev,
+            "method": LEARNERS[name][0],
+            "overrides": sorted(sets),
+            "task": task_name,
+            "seed": seed,
+            "updates": point,
+            "score": score.score,
+            "mean_return": score.mean_return,
+            "episodes": score.episodes,
+            "loss": loss,
+            "train_s": round(train_s, 2),
+            "eval_s": round(eval_s, 2),
+            "s_per_update": train_s / point,
+            "commit": _commit(),
+            "machine": _machine(),
+            "data": data_digest(study_dataset_id(task, sequence)),
+            "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        }
+        if extra is not None:
+            record["evaluation_only"] = [extra]
+        plan = _plan_error(method, handle, task.index)
+        if plan is not None:
+            record.update({k: round(v, 4) for k, v in plan.items()})
+        append_record(record)
+        log(
+            f"  {key} / {task_name} / seed {seed} / {point}: score {score.score:.3f} "
+            f"(return {score.mean_return:.0f}), {train_s / point * 1000:.0f} ms/update, "
+            f"eval {eval_s:.0f} s"
+            + (
+                f", plan error {plan['plan_error']:.3f} (no change {plan['no_change_error']:.3f})"
+                if plan
+                else ""
+            )
+        )
+        return record
+
     records = []
     for point in sorted(points):
         if point < updates or (point == updates and point not in todo):
@@ -396,24 +448,7 @@ def run_one(
             variant_key = row_key(name, variant)
             if (variant_key, task_name, seed, point) in done:
                 continue
-            record = _evaluate_point(
-                method,
-                evaluator,
-                task,
-                task_name,
-                sequence,
-                handle,
-                name,
-                variant,
-                extra,
-                seed,
-                point,
-                loss,
-                train_s,
-                rev,
-                log,
-            )
-            records.append(record)
+            records.append(evaluate(variant, extra, point, loss, train_s))
         if updates < budget:  # a run that reached the budget is never continued
             ckpt.parent.mkdir(parents=True, exist_ok=True)
             torch.save(
@@ -430,74 +465,6 @@ def run_one(
             ckpt.unlink(missing_ok=True)
     evaluator.close()
     return records
-
-
-def _evaluate_point(
-    method,
-    evaluator,
-    task,
-    task_name,
-    sequence,
-    handle,
-    name,
-    sets,
-    extra,
-    seed,
-    point,
-    loss,
-    train_s,
-    rev,
-    log,
-) -> dict:
-    """Evaluate the trained state at ``point`` as the row ``name [sets]`` (``extra``: the
-    evaluation-only setting the variant adds, applied for this evaluation only); append
-    and return its record."""
-    key = row_key(name, sets)
-    restore = _apply_evaluation_setting(method, extra)
-    try:
-        started = time.perf_counter()
-        score = evaluator.evaluate_task(method, task)
-        eval_s = time.perf_counter() - started
-    finally:
-        _restore_evaluation_setting(restore)
-    record = {
-        "row": key,
-        "learner": name,
-        "revision": rev,
-        "method": LEARNERS[name][0],
-        "overrides": sorted(sets),
-        "task": task_name,
-        "seed": seed,
-        "updates": point,
-        "score": score.score,
-        "mean_return": score.mean_return,
-        "episodes": score.episodes,
-        "loss": loss,
-        "train_s": round(train_s, 2),
-        "eval_s": round(eval_s, 2),
-        "s_per_update": train_s / point,
-        "commit": _commit(),
-        "machine": _machine(),
-        "data": data_digest(study_dataset_id(task, sequence)),
-        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-    }
-    if extra is not None:
-        record["evaluation_only"] = [extra]
-    plan = _plan_error(method, handle, task.index)
-    if plan is not None:
-        record.update({k: round(v, 4) for k, v in plan.items()})
-    append_record(record)
-    log(
-        f"  {key} / {task_name} / seed {seed} / {point}: score {score.score:.3f} "
-        f"(return {score.mean_return:.0f}), {train_s / point * 1000:.0f} ms/update, "
-        f"eval {eval_s:.0f} s"
-        + (
-            f", plan error {plan['plan_error']:.3f} (no change {plan['no_change_error']:.3f})"
-            if plan
-            else ""
-        )
-    )
-    return record
 
 
 # ------------------------------------------------------------------------------------------
