@@ -17,6 +17,7 @@ learner:
   context: 5                    # L2M: context of 5 timesteps
   max_episode_length: 1000      # L2M: timestep embedding up to 1000
   dropout: 0.1                  # L2M / GPT-2 default
+  activation: gelu              # L2M: cdt_pretrain_disc.yaml / cdt_mpdt_disc.yaml set huggingface.activation_function gelu (exact GELU; GPT-2's default gelu_new, the tanh form, is "gelu_new")
   bins: 64                      # L2M: 64 action bins over [-1, 1]
   decode: lower                 # L2M: a token decodes to its bin's lower edge ("center" available)
   action_selection: argmax      # L2M: argmax per token (get_action_from_logits); "sample" = its stochastic_policy; "mean" = corl-bench, the expected bin centre (docs/methods/l2m.md, "Choosing the action token")

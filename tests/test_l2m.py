@@ -394,6 +394,20 @@ def test_scale_width_and_config_defaults():
     assert learner.needs_task_id is False and learner.tokens_per_step == ACT + 3
 
 
+def test_mlp_activation_is_l2ms_exact_gelu_and_gelu_new_on_request():
+    """L2M sets the GPT-2 config's activation_function to gelu (the erf form); gelu_new,
+    GPT-2's default tanh form, is an option; another name is refused."""
+    x = torch.linspace(-4, 4, 101)
+    exact = FakeMethod(dict(TINY)).new_learner(0).blocks[0].mlp.act
+    assert torch.allclose(exact(x), x * 0.5 * (1 + torch.erf(x / 2**0.5)), atol=1e-6)
+    tanh = FakeMethod({**TINY, "activation": "gelu_new"}).new_learner(0).blocks[0].mlp.act
+    cubic = 0.7978845608 * (x + 0.044715 * x**3)
+    assert torch.allclose(tanh(x), 0.5 * x * (1 + torch.tanh(cubic)), atol=1e-6)
+    assert not torch.allclose(exact(x), tanh(x), atol=1e-5)
+    with pytest.raises(ValueError, match="activation"):
+        FakeMethod({**TINY, "activation": "relu"}).new_learner(0)
+
+
 # --------------------------------------------------------------------------------------
 class FakeTaskData:
     """The TaskData.sample_segments contract, on raw (unpadded) task spaces."""

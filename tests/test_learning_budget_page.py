@@ -60,8 +60,8 @@ def test_the_against_bc_table_pairs_seeds_and_names_the_first_point_at_the_targe
         _record("bc", 0.5, None, 2000, seed=0),
         _record("diffuser-pad", 0.2, latest, 1000),
         _record("diffuser-pad", 0.45, latest, 2000),
-        _record("dt", 0.36, None, 1000),
-        _record("dt", 0.1, None, 2000),
+        _record("dt", 0.36, max(lb.REVISIONS["dt"]), 1000),
+        _record("dt", 0.1, max(lb.REVISIONS["dt"]), 2000),
     ]
     rows = {
         line.split(" | ")[0].lstrip("| "): line

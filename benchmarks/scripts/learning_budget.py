@@ -130,7 +130,10 @@ REVISIONS: dict[str, dict[int, str]] = {
         "fitted 10,000 steps (the study's budget x steps_ratio)",
         4: "as revision 3, QSA fitted 5,000 steps (quick's alignment.steps)",
     },
-    "dt": {1: "l2m's DT as of its L2M fixes"},
+    "dt": {
+        1: "l2m's DT as of its L2M fixes",
+        2: "the MLP's activation L2M's configs set (exact GELU, not GPT-2's tanh form)",
+    },
 }
 
 

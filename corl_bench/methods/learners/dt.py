@@ -5,7 +5,7 @@ Facts taken from L2M (Schmied et al., NeurIPS 2023; ml-jku/L2M: ``DiscreteDTMode
 and ``DiscreteDecisionTransformerSb3``); the code is written for this harness, without the
 transformers library:
 
-- a GPT-2 causal transformer (pre-LayerNorm blocks, GELU-tanh MLP of width 4h, dropout
+- a GPT-2 causal transformer (pre-LayerNorm blocks, GELU MLP of width 4h, dropout
   0.1 on embeddings, attention weights and residuals, final LayerNorm; GPT-2 init:
   N(0, 0.02) weights, output projections N(0, 0.02 / sqrt(2 * layers))).
 - tokens per timestep ``[s, R, a_1 ... a_k, r]``: a linear state embedding (states are
@@ -89,6 +89,7 @@ DEFAULTS: dict = {
     "context": 5,
     "max_episode_length": 1000,
     "dropout": 0.1,
+    "activation": "gelu",  # L2M: huggingface activation_function gelu (ACTIVATIONS)
     "bins": 64,
     "decode": "lower",
     "action_selection": "argmax",  # L2M's default (deterministic); see ACTION_SELECTIONS
@@ -229,11 +230,21 @@ class CausalSelfAttention(nn.Module):
         return self.resid_dropout(self.proj(out))
 
 
+# the MLP's activation: L2M's configs set the transformers GPT-2's ``activation_function:
+# gelu`` (cdt_pretrain_disc.yaml, cdt_mpdt_disc.yaml), the exact erf GELU, where GPT-2's own
+# default is ``gelu_new``, the tanh approximation (what this learner used before it read them)
+ACTIVATIONS = {"gelu": "none", "gelu_new": "tanh"}
+
+
 class MLP(nn.Module):
-    def __init__(self, hidden: int, dropout: float):
+    def __init__(self, hidden: int, dropout: float, activation: str = "gelu"):
         super().__init__()
+        if activation not in ACTIVATIONS:
+            raise ValueError(
+                f"dt activation must be one of {tuple(ACTIVATIONS)}, not {activation!r}"
+            )
         self.up = LoRALinear(nn.Linear(hidden, 4 * hidden), source="output")
-        self.act = nn.GELU(approximate="tanh")  # GPT-2's gelu_new
+        self.act = nn.GELU(approximate=ACTIVATIONS[activation])
         self.down = nn.Linear(4 * hidden, hidden)
         self.dropout = nn.Dropout(dropout)
 
@@ -244,12 +255,12 @@ class MLP(nn.Module):
 class Block(nn.Module):
     """GPT-2 block: x + attn(ln_1(x)), then x + mlp(ln_2(x))."""
 
-    def __init__(self, hidden: int, heads: int, dropout: float):
+    def __init__(self, hidden: int, heads: int, dropout: float, activation: str = "gelu"):
         super().__init__()
         self.ln_1 = nn.LayerNorm(hidden)
         self.attn = CausalSelfAttention(hidden, heads, dropout)
         self.ln_2 = nn.LayerNorm(hidden)
-        self.mlp = MLP(hidden, dropout)
+        self.mlp = MLP(hidden, dropout, activation)
 
     def forward(
         self, x: torch.Tensor, allowed: torch.Tensor, cache: dict | None = None
@@ -307,7 +318,10 @@ class DecisionTransformerLearner(Learner):
         self.embed_ln = nn.LayerNorm(hidden)
         self.position_bias = nn.Parameter(torch.zeros(hidden))  # GPT-2 wpe[0]
         self.drop = nn.Dropout(dropout)
-        self.blocks = nn.ModuleList([Block(hidden, heads, dropout) for _ in range(layers)])
+        activation = str(cfg["activation"])
+        self.blocks = nn.ModuleList(
+            [Block(hidden, heads, dropout, activation) for _ in range(layers)]
+        )
         self.ln_f = nn.LayerNorm(hidden)
         self.action_head = nn.Linear(hidden, self.tokenizer.bins)
         self._init_weights()
