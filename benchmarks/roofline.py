@@ -79,12 +79,13 @@ def _diffuser(size: str):
     return lambda part: diffuser_call(diffuser_learner(size), part)
 
 
-def _dt(part: str, envs: int = ENVS):
+def _dt(part: str, envs: int = ENVS, **learner):
     """l2m's Decision Transformer as the quick preset trains it on d4rl-m (its card's quick
-    learner settings and batch, the sequence's padded widths); acting for ``envs`` envs."""
+    learner settings and batch, the sequence's padded widths, ``learner`` keys on top);
+    acting for ``envs`` envs."""
     from corl_bench.methods.learners.dt import DecisionTransformerLearner
 
-    config = _config("l2m")["learner"]
+    config = {**_config("l2m")["learner"], **learner}
     context = int(config["context"])
     torch.manual_seed(0)
     learner = DecisionTransformerLearner(OBS, ACT, TASKS, config)

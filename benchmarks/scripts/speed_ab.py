@@ -21,8 +21,10 @@ machine the ratio of the medians means something where wall times do not. Pairs:
 - ``dt``: l2m's quick Decision Transformer acting (one ``predict_segment`` for ``--envs``
   envs, d4rl-m's 6 padded action dimensions) with each action dimension decoded from the
   cached keys and values of the context, against the whole context through the blocks
-  again for every dimension (``DecisionTransformerLearner.cache_keys``); with the
-  roofline fraction of each (the full recomputation's FLOPs over the matmul rate).
+  again for every dimension (``DecisionTransformerLearner.cache_keys``), with the roofline
+  fraction of each (the full recomputation's FLOPs over the matmul rate); and its update
+  (batch 64) with the exact GELU (``learner.activation: gelu``, L2M's) against GPT-2's
+  tanh form (``gelu_new``).
 
     python benchmarks/scripts/speed_ab.py unet|masks|eval|dt [--rounds 8] [--ema-every-update]
         [--envs N]
@@ -116,6 +118,10 @@ def dt(rounds: int, envs: int = 5) -> None:
         f"act {'after' if on else 'before'}": (call, lambda on=on: _dt_cache(on))
         for on in (False, True)
     }
+    for activation in ("gelu_new", "gelu"):
+        update = roofline._dt("update", activation=activation)
+        update()
+        calls[f"update {activation}"] = (update, contextlib.nullcontext)
     mm, mm_work = roofline.matmul_call()
     calls["matmul 512"] = (mm, contextlib.nullcontext)
     medians = _interleaved(calls, rounds)
@@ -127,6 +133,8 @@ def dt(rounds: int, envs: int = 5) -> None:
         f"after {after * 1e3:8.1f} ms, x{before / after:.2f} "
         f"({work / 1e6:.0f} MFLOP recomputed, {envs} envs)"
     )
+    tanh, exact = medians["update gelu_new"], medians["update gelu"]
+    print(f"update: gelu_new {tanh * 1e3:8.1f} ms, gelu {exact * 1e3:8.1f} ms, x{tanh / exact:.2f}")
 
 
 def masks(rounds: int, ema_every_update: bool = False) -> None:
