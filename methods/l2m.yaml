@@ -72,8 +72,12 @@ presets:
 # action error on 1024 fixed samples, teacher-forced), the quick DT is at 0.517 / 0.443 / 0.365
 # after 500 / 1000 / 2000 updates, the BC learner at 0.200 / 0.173 / 0.156 (0.285 after 100).
 # Neither a higher rate nor no dropout closes that (`--learners dt --points 250,500 --set
-# learner.lr=1.5e-3`: 0.475 at 500; `--set learner.dropout=0.0`: 0.479), so quick keeps L2M's
-# dropout and this rate, and the DT's route to its tasks is the pre-trained backbone L2M assumes.
+# learner.lr=1.5e-3`: 0.475 at 500; `--set learner.dropout=0.0`: 0.479), nor L2M's grad-norm
+# clip at 0.25, which clips nearly every update here (pre-clip norms 0.3-0.6 over the first 300)
+# but barely matters under Adam: `--points 500,1000,2000 --set alignment.normalize=first_task
+# --set learner.grad_clip=0` gives 0.529 / 0.433 / 0.352 against the card's 0.526 / 0.445 /
+# 0.340 (2026-12-18, the tanh GELU the DT had then). So quick keeps L2M's dropout, clip and this
+# rate, and the DT's route to its tasks is the pre-trained backbone L2M assumes.
 # Alone it learns HalfCheetah between 5,000 and 10,000 updates (0.196 at 10,000, BC 0.233), and
 # argmax costs it there: the same weights score 0.251 acting with the expected bin centre
 # (learner.action_selection: mean); docs/methods/l2m.md, "Choosing the action token".
