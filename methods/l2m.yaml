@@ -73,7 +73,8 @@ presets:
 # after 500 / 1000 / 2000 updates, the BC learner at 0.200 / 0.173 / 0.156 (0.285 after 100).
 # Neither a higher rate nor no dropout closes that (`--learners dt --points 250,500 --set
 # learner.lr=1.5e-3`: 0.475 at 500; `--set learner.dropout=0.0`: 0.479), nor L2M's grad-norm
-# clip at 0.25, which clips nearly every update here (pre-clip norms 0.3-0.6 over the first 300)
+# clip at 0.25, which clips nearly every update here (pre-clip norms 0.3-0.6 over the first 300,
+# read by a throwaway hook before the strategy's clip)
 # but barely matters under Adam: `--points 500,1000,2000 --set alignment.normalize=first_task
 # --set learner.grad_clip=0` gives 0.529 / 0.433 / 0.352 against the card's 0.526 / 0.445 /
 # 0.340 (2026-12-18, the tanh GELU the DT had then). So quick keeps L2M's dropout, clip and this
