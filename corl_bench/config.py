@@ -246,8 +246,26 @@ def _word(value) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
 
+def _part_choices(config: dict) -> dict[str, tuple]:
+    """The choice keys the method's learner and strategy declare (``choices``), dotted."""
+    from corl_bench.methods.registry import learner_class, strategy_class
+
+    method = config.get("method", {})
+    found: dict[str, tuple] = {}
+    for section, lookup in (("learner", learner_class), ("strategy", strategy_class)):
+        name = method.get(section)
+        if not isinstance(name, str):
+            continue
+        try:
+            part = lookup(name)
+        except UsageError:
+            continue  # an unknown part is reported where the method is built
+        found.update({f"{section}.{key}": tuple(valid) for key, valid in part.choices.items()})
+    return found
+
+
 def check_ranges(config: dict) -> None:
-    for dotted, valid in _choices().items():
+    for dotted, valid in {**_choices(), **_part_choices(config)}.items():
         section, key = dotted.split(".")
         value = config.get(section, {}).get(key)
         if value is not None and value not in valid:

@@ -267,6 +267,26 @@ ROWS = [
         (f"damaged-file-{damage}", f"damaged:{damage}", {}, [], text)
         for damage, text in DAMAGED.items()
     ],
+    # a key a learner or strategy declares in its ``choices``: refused when the config is
+    # resolved, before any job starts (not a job that fails when it builds its learner)
+    *[
+        (
+            f"bad-choice-{method}-{key}",
+            "new",
+            {"--methods": method},
+            ["--set", f"{key}=nonsense"],
+            f"{key} must be one of {valid}, got 'nonsense'",
+        )
+        for method, key, valid in [
+            ("finetune", "learner.activation", "leaky_relu, mish, relu, tanh"),
+            ("l2m", "learner.activation", "gelu, gelu_new"),
+            ("l2m", "learner.action_selection", "argmax, sample, mean"),
+            ("l2m", "strategy.backbone", "first-task, pretrained"),
+            ("vqcd", "learner.prediction", "epsilon, x0"),
+            ("vqcd", "strategy.inverse_dynamics", "shared, per_task, frozen_after_first"),
+            ("ewc", "strategy.fisher", "exact, sampled"),
+        ]
+    ],
     ("jobs-zero", "new", {}, ["--jobs", "0"], "--jobs must be at least 1, got 0"),
     ("jobs-not-integer", "new", {}, ["--jobs", "two"], "argument --jobs: invalid int value: 'two'"),
     ("unknown-executor", "new", {}, ["--executor", "dask"], "unknown executor 'dask'"),

@@ -21,6 +21,10 @@ class Learner(nn.Module):
     # windows of ``horizon`` steps with their returns, for planners) or "segments"
     # (``context``-step histories with returns-to-go, for sequence models)
     batch_kind = "transitions"
+    # card keys of this learner that take one of a few values: checked when a config is
+    # resolved (corl_bench/config.py check_ranges), so a bad --set is one line and exit 2
+    # before any job starts, not a job that fails when it builds its learner
+    choices: dict[str, tuple] = {}
     needs_task_id = (
         False  # True when ``predict`` needs the task id (a one-hot input, a head per task)
     )

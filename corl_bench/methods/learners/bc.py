@@ -21,6 +21,8 @@ CONDITIONINGS = ("onehot", "heads", "none")
 
 @register_learner("bc")
 class BCLearner(Learner):
+    choices = {"activation": tuple(sorted(ACTIVATIONS)), "conditioning": CONDITIONINGS}
+
     def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, config: dict):
         super().__init__()
         conditioning = config.get("conditioning", "onehot")

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from corl_bench.methods.diffusion.ema import copy_to_ema, ema_step
-from corl_bench.methods.diffusion.gaussian import GaussianDiffusion
+from corl_bench.methods.diffusion.gaussian import PREDICTIONS, GaussianDiffusion
 from corl_bench.methods.diffusion.temporal import GROUPS, TemporalUnet
 from corl_bench.methods.learners.base import Learner
 from corl_bench.methods.registry import register_learner
@@ -56,6 +56,7 @@ class DiffuserLearner(Learner):
 
     # the trainer samples state windows (window, returns, window_actions, pair_mask, ...)
     batch_kind = "windows"
+    choices = {"prediction": PREDICTIONS}
     needs_task_id = False  # the masks strategy adds task identity
 
     @classmethod

@@ -80,7 +80,7 @@ from torch.nn import functional as F
 
 from corl_bench.methods.learners.base import Learner
 from corl_bench.methods.registry import register_learner
-from corl_bench.methods.tokenizer import ActionTokenizer
+from corl_bench.methods.tokenizer import DECODINGS, ActionTokenizer
 
 DEFAULTS: dict = {
     "layers": 6,
@@ -282,6 +282,11 @@ def _largest_divisor_at_most(width: int, limit: int) -> int:
 @register_learner("dt")
 class DecisionTransformerLearner(Learner):
     batch_kind = "segments"
+    choices = {
+        "activation": tuple(ACTIVATIONS),
+        "action_selection": ACTION_SELECTIONS,
+        "decode": DECODINGS,
+    }
     # acting decodes each action dimension from cached keys and values (``_cached_logits``)
     # instead of the whole context again per dimension: the same logits to float rounding,
     # 1 + act_dim tokens through the blocks per step instead of act_dim x the context's;

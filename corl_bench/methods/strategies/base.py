@@ -33,6 +33,8 @@ class Strategy:
     """Hooks a strategy may override; the defaults are plain sequential fine-tuning."""
 
     name = "strategy"  # set by @register_strategy
+    # card keys of this strategy that take one of a few values (checked as Learner.choices)
+    choices: dict[str, tuple] = {}
     needs_all_data = False
     needs_task_id = False
     reference = False

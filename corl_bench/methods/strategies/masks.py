@@ -221,10 +221,18 @@ class TaskMasks:
         self._masks.clear()
 
 
+# the inverse dynamics: one model trained by every task (VQ-CD), a copy per task swapped in
+# with its masks, or trained on the first task and frozen after it
+INVERSE_DYNAMICS = ("shared", "per_task", "frozen_after_first")
+UNMASKED = ("per_task", "shared")  # the parameters the masks do not cover
+
+
 @register_strategy("masks")
 class SelectiveWeightsActivation(Strategy):
     """VQ-CD's selective weights activation (SWA), registered as ``masks``, on a learner with
     ``unet``/``ema_unet`` (the diffuser)."""
+
+    choices = {"inverse_dynamics": INVERSE_DYNAMICS, "unmasked": UNMASKED}
 
     needs_task_id = True
     shared_network = False  # learner_for loads the task's masks and unmasked copy

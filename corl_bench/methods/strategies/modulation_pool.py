@@ -44,6 +44,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from corl_bench.errors import UsageError
+from corl_bench.methods.learners.dt import FF_SOURCES
 from corl_bench.methods.optim import adam
 from corl_bench.methods.registry import register_strategy
 from corl_bench.methods.strategies.base import Strategy
@@ -175,6 +176,7 @@ class KeyPool(nn.Module):
 
 @register_strategy("modulation_pool")
 class ModulationPool(Strategy):
+    choices = {"backbone": BACKBONES, "key_init": tuple(sorted(KEY_INITS)), "ff_source": FF_SOURCES}
     """L2M's modulation pool, registered as ``modulation_pool`` (the module docstring says
     how it selects, trains and freezes its modulators)."""
 

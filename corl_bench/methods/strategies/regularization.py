@@ -125,6 +125,8 @@ def per_example_importance(
 
 @register_strategy("regularization")
 class Regularization(Strategy):
+    choices = {"estimator": ESTIMATORS, "fisher": FISHER_FORMS}
+
     def setup(self) -> None:
         super().setup()
         estimator = self.config.get("estimator", "ewc")
