@@ -234,11 +234,13 @@ RANGES: dict[str, tuple[float, str]] = {
 def _choices() -> dict[str, tuple]:
     from corl_bench.methods.accel import COMPILE_MODES, PRECISIONS
     from corl_bench.methods.align import NORMALIZE_MODES
+    from corl_bench.methods.composed import OPTIMIZER_RESETS
 
     return {
         "run.precision": PRECISIONS,
         "run.compile": COMPILE_MODES,
         "alignment.normalize": tuple(NORMALIZE_MODES),
+        "learner.optimizer_reset": OPTIMIZER_RESETS,
     }
 
 
@@ -247,12 +249,17 @@ def _word(value) -> str:
 
 
 def _part_choices(config: dict) -> dict[str, tuple]:
-    """The choice keys the method's learner and strategy declare (``choices``), dotted."""
-    from corl_bench.methods.registry import learner_class, strategy_class
+    """The choice keys the method's learner, strategy and alignment declare (``choices``),
+    dotted."""
+    from corl_bench.methods.registry import alignment_class, learner_class, strategy_class
 
     method = config.get("method", {})
     found: dict[str, tuple] = {}
-    for section, lookup in (("learner", learner_class), ("strategy", strategy_class)):
+    for section, lookup in (
+        ("learner", learner_class),
+        ("strategy", strategy_class),
+        ("alignment", alignment_class),
+    ):
         name = method.get(section)
         if not isinstance(name, str):
             continue

@@ -267,13 +267,14 @@ ROWS = [
         (f"damaged-file-{damage}", f"damaged:{damage}", {}, [], text)
         for damage, text in DAMAGED.items()
     ],
-    # a key a learner or strategy declares in its ``choices``: refused when the config is
-    # resolved, before any job starts (not a job that fails when it builds its learner)
+    # a key a learner, strategy or alignment declares in its ``choices``: refused when the
+    # config is resolved, before any job starts (not a job that fails when it builds its part)
     *[
         (
             f"bad-choice-{method}-{key}",
             "new",
-            {"--methods": method},
+            # vqcd aligns with QSA where the spaces differ (d4rl-m), not on cw3's one space
+            {"--methods": method, "--seq": "d4rl-m" if key.startswith("alignment.") else "cw3"},
             ["--set", f"{key}=nonsense"],
             f"{key} must be one of {valid}, got 'nonsense'",
         )
@@ -285,6 +286,9 @@ ROWS = [
             ("vqcd", "learner.prediction", "epsilon, x0"),
             ("vqcd", "strategy.inverse_dynamics", "shared, per_task, frozen_after_first"),
             ("ewc", "strategy.fisher", "exact, sampled"),
+            ("ewc", "strategy.mode", "sum, online"),
+            ("vqcd", "alignment.aligned_states", "quantized, encoded"),
+            ("finetune", "learner.optimizer_reset", "rebuild, moments"),
         ]
     ],
     ("jobs-zero", "new", {}, ["--jobs", "0"], "--jobs must be at least 1, got 0"),

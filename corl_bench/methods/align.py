@@ -13,8 +13,11 @@ import torch
 from corl_bench.data.normalize import GaussianNormalizer
 from corl_bench.errors import UsageError
 from corl_bench.methods.registry import register_alignment
+from corl_bench.methods.vq import CODEBOOK_INITS
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
+# what QSA hands the planner: the quantized codes or the encoder's continuous output
+STATE_CODES = ("quantized", "encoded")
 NORMALIZE_MODES = {
     False: None,
     True: "per_task",
@@ -41,6 +44,8 @@ def _position(task: TaskSpec, data) -> int:
 
 class Alignment:
     name = "alignment"  # set by @register_alignment
+    # card keys of this alignment that take one of a few values (checked as Learner.choices)
+    choices: dict[str, tuple] = {}
 
     def __init__(self, sequence: SequenceSpec, config: dict):
         self.sequence = sequence
@@ -195,6 +200,8 @@ class QSAAlignment(Alignment):
     [-1, 1]). Action latents are always divided by rho (they are regression targets in
     [-1, 1], which the learners clip to)."""
 
+    choices = {"aligned_states": STATE_CODES, "codebook_init": CODEBOOK_INITS}
+
     def __init__(self, sequence: SequenceSpec, config: dict):
         super().__init__(sequence, {"normalize": True, **config})
         from corl_bench.methods.vq import DEFAULT_CONFIG, QSA
@@ -205,7 +212,7 @@ class QSAAlignment(Alignment):
         self.rho = float(config.get("rho", 3.0))
         self.standardize = bool(config.get("standardize_states", True))
         self.state_code = str(config.get("aligned_states", "quantized"))
-        if self.state_code not in ("quantized", "encoded"):
+        if self.state_code not in STATE_CODES:
             raise UsageError(
                 f"alignment.aligned_states must be quantized or encoded, not {self.state_code}"
             )

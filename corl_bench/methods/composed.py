@@ -17,6 +17,9 @@ from corl_bench.methods.registry import alignment_class, learner_class, strategy
 from corl_bench.protocol.guard import TaskData
 from corl_bench.sequences import SequenceSpec, TaskSpec
 
+# how a learner's Adam starts a new task: a fresh optimizer, or the same with its moments zeroed
+OPTIMIZER_RESETS = ("rebuild", "moments")
+
 
 class ComposedMethod(Method):
     def __init__(self, sequence: SequenceSpec, config: dict, seed: int, device: str = "cpu"):
@@ -79,7 +82,7 @@ class ComposedMethod(Method):
         ``moments`` and an optimizer over the same parameters, Adam's moments zeroed and its
         step count kept (Continual World's reset)."""
         mode = self.learner_config.get("optimizer_reset", "rebuild")
-        if mode not in ("rebuild", "moments"):
+        if mode not in OPTIMIZER_RESETS:
             raise ValueError(f"learner.optimizer_reset must be rebuild or moments, not {mode}")
         if mode == "moments" and self.optimizer is not None:
             current = [p for group in self.optimizer.param_groups for p in group["params"]]

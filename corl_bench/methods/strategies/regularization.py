@@ -36,6 +36,7 @@ from corl_bench.methods.registry import register_strategy
 from corl_bench.methods.strategies.base import Strategy, shared_parameters
 
 ESTIMATORS = ("ewc", "mas", "l2")
+MODES = ("sum", "online")  # importance summed over tasks, or decayed by gamma first (online EWC)
 FISHER_FORMS = ("exact", "sampled")
 
 
@@ -125,7 +126,7 @@ def per_example_importance(
 
 @register_strategy("regularization")
 class Regularization(Strategy):
-    choices = {"estimator": ESTIMATORS, "fisher": FISHER_FORMS}
+    choices = {"estimator": ESTIMATORS, "fisher": FISHER_FORMS, "mode": MODES}
 
     def setup(self) -> None:
         super().setup()
