@@ -248,31 +248,35 @@ def _word(value) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
 
-def _part_choices(config: dict) -> dict[str, tuple]:
-    """The choice keys the method's learner, strategy and alignment declare (``choices``),
-    dotted."""
+def _parts(config: dict) -> dict[str, type]:
+    """The classes of the method's learner, strategy and alignment, by config section (an
+    unknown part is left out: it is reported where the method is built)."""
     from corl_bench.methods.registry import alignment_class, learner_class, strategy_class
 
     method = config.get("method", {})
-    found: dict[str, tuple] = {}
+    found: dict[str, type] = {}
     for section, lookup in (
         ("learner", learner_class),
         ("strategy", strategy_class),
         ("alignment", alignment_class),
     ):
         name = method.get(section)
-        if not isinstance(name, str):
-            continue
-        try:
-            part = lookup(name)
-        except UsageError:
-            continue  # an unknown part is reported where the method is built
-        found.update({f"{section}.{key}": tuple(valid) for key, valid in part.choices.items()})
+        if isinstance(name, str):
+            try:
+                found[section] = lookup(name)
+            except UsageError:
+                pass
     return found
 
 
 def check_ranges(config: dict) -> None:
-    for dotted, valid in {**_choices(), **_part_choices(config)}.items():
+    parts = _parts(config)
+    declared = {
+        f"{section}.{key}": tuple(valid)
+        for section, part in parts.items()
+        for key, valid in part.choices.items()
+    }
+    for dotted, valid in {**_choices(), **declared}.items():
         section, key = dotted.split(".")
         value = config.get(section, {}).get(key)
         if value is not None and value not in valid:
@@ -296,6 +300,10 @@ def check_ranges(config: dict) -> None:
             raise UsageError(f"{dotted} must be > 0, got {value}")
         elif leaf.endswith("batch_size") and value < 1:
             raise UsageError(f"{dotted} must be >= 1, got {value}")
+    strategy = parts.get("strategy")
+    refusal = strategy.config_error(config) if strategy is not None else None
+    if refusal:
+        raise UsageError(refusal)
 
 
 def resolve_config(

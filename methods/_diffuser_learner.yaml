@@ -24,6 +24,7 @@ learner:
   ema_every: 10                 # ... every 10 optimizer updates (DD's trainer counts optimizer steps; CoD's 10 counts batches, 2 per update: every 5 updates) ...
   ema_start: 2000               # ... from update 2000 (DD; CoD's 2000 batches = update 1000)
   inv_hidden: 256               # CoD / Decision Diffuser: inverse dynamics 2*obs -> 256 -> 256 -> act
+  ema_inverse_dynamics: false   # corl-bench: act with the online inverse dynamics (DD and CoD act with their EMA model, which holds it: true; refused under packnet; see vqcd's deviations)
   lr: 3.0e-4                    # VQ-CD Table 3: lr 3e-4, Adam (dense)
   batch_size: 32                # VQ-CD Table 3: batch 32
   gradient_accumulate_every: 2  # DD / CoD trainers: the gradients of 2 batches of 32 per optimizer step (64 windows)

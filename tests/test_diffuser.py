@@ -285,6 +285,36 @@ def test_ema_follows_online_before_start_then_lags():
         assert torch.allclose(e, 0.5 * before + 0.5 * o, atol=1e-6)
 
 
+def test_ema_inverse_dynamics_follows_the_unets_schedule_and_acts():
+    """``ema_inverse_dynamics``: an EMA copy of the inverse dynamics on the U-Net's schedule
+    (a copy before ema_start, then the lerp), which is what acts and labels; it stays still
+    while the online one is frozen. Off (the default) there is no copy and the online acts."""
+    assert _learner().ema_inverse_dynamics is None
+    learner = _learner(ema_start=2, ema_every=1, ema_decay=0.5, ema_inverse_dynamics=True)
+    online, ema = learner.inverse_dynamics, learner.ema_inverse_dynamics
+    assert learner.acting_inverse_dynamics is ema
+    _perturb(online)
+    learner.after_step()  # update 1: before ema_start, a copy
+    assert all(torch.equal(p, q) for p, q in zip(online.parameters(), ema.parameters()))
+    previous = [p.detach().clone() for p in ema.parameters()]
+    _perturb(online)
+    learner.after_step()  # update 2: the lerp
+    for e, o, before in zip(ema.parameters(), online.parameters(), previous):
+        assert torch.allclose(e, 0.5 * before + 0.5 * o, atol=1e-6)
+    learner.eval()
+    observations = torch.rand(4, OBS)
+    acted = learner.predict(observations, generator=torch.Generator().manual_seed(0))
+    labels = learner.label_actions(observations, observations)
+    _perturb(online)  # the online copy no longer matters for acting or labelling
+    again = learner.predict(observations, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(acted, again)
+    assert torch.equal(labels, learner.label_actions(observations, observations))
+    online.requires_grad_(False)  # frozen: the EMA copy stays as it is
+    kept = [p.detach().clone() for p in ema.parameters()]
+    learner.after_step()
+    assert all(torch.equal(p, q) for p, q in zip(kept, ema.parameters()))
+
+
 class _Mask(torch.nn.Module):
     def __init__(self, shape):
         super().__init__()

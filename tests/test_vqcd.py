@@ -196,6 +196,34 @@ def test_inverse_dynamics_options(mode):
     assert same == (mode in ("per_task", "frozen_after_first"))
 
 
+@pytest.mark.parametrize("mode", ["shared", "per_task", "frozen_after_first"])
+def test_the_ema_inverse_dynamics_follows_swas_split(mode):
+    """With ``learner.ema_inverse_dynamics`` the EMA copy, which acts, keeps task 0's values
+    exactly where the online copy does (per_task: swapped back in; frozen_after_first: never
+    moved again) and moves with later tasks where the online one is shared."""
+    torch.set_num_threads(1)
+    sequence, method = _method(
+        "cw3", [f"strategy.inverse_dynamics={mode}", "learner.ema_inverse_dynamics=true"]
+    )
+    data = [_synthetic(t) for t in sequence.tasks]
+    _learn(method, sequence, 0, data)
+    ema = method.strategy.learner.ema_inverse_dynamics
+    after_first = [p.detach().clone() for p in ema.parameters()]
+    _learn(method, sequence, 1, data)
+    method.strategy.learner_for(0)
+    same = all(torch.equal(a, b) for a, b in zip(after_first, ema.parameters()))
+    assert same == (mode in ("per_task", "frozen_after_first"))
+
+
+def test_packnet_refuses_an_ema_inverse_dynamics_it_would_not_prune():
+    from corl_bench.errors import UsageError
+
+    with pytest.raises(UsageError, match="packnet prunes the online inverse dynamics"):
+        resolve_config(
+            "packnet", get_sequence("cw3"), "smoke", ["learner.ema_inverse_dynamics=true"]
+        )
+
+
 def test_parameter_count_is_reported(d4rl_run):
     _, method, _ = d4rl_run
     footprint = method.footprint()

@@ -47,6 +47,9 @@ DEFAULTS: dict = {
     "prediction": "epsilon",  # DD / CoD / VQ-CD; "x0" = Diffuser's locomotion config
     "min_snr_gamma": None,  # off; Hang et al. 2023 use 5
     "noise_scale": 1.0,  # CoD's DDIMSampler; DD samples at 0.5
+    # act with an EMA copy of the inverse dynamics too (DD and CoD act with their EMA model,
+    # which holds it); off: the online inverse dynamics turns the EMA U-Net's plan into actions
+    "ema_inverse_dynamics": False,
 }
 
 
@@ -104,6 +107,13 @@ class DiffuserLearner(Learner):
             nn.Linear(hidden, self.act_dim),
         )
         self.ema_unet = copy.deepcopy(self.unet).requires_grad_(False)
+        # on the U-Net's EMA schedule; it stays still while the online one is frozen (SWA's
+        # frozen_after_first), so a frozen inverse dynamics acts as it was frozen
+        self.ema_inverse_dynamics = (
+            copy.deepcopy(self.inverse_dynamics).requires_grad_(False)
+            if bool(cfg["ema_inverse_dynamics"])
+            else None
+        )
         # clip_denoised "data": x0 is clipped to the per-dimension range of the windows each
         # task trained on in its own phase (DD clips to [-1, 1], which is the range of its
         # CDF-normalized data); ``end_phase`` fixes the rows trained so far, so
@@ -244,6 +254,15 @@ class DiffuserLearner(Learner):
 
     def reset_ema(self) -> None:
         copy_to_ema(self.unet, self.ema_unet)
+        if self.ema_inverse_dynamics is not None:
+            copy_to_ema(self.inverse_dynamics, self.ema_inverse_dynamics)
+
+    @property
+    def acting_inverse_dynamics(self) -> nn.Module:
+        """The inverse dynamics that turns plans into actions (and labels generated windows):
+        the EMA copy under ``ema_inverse_dynamics``, else the online one."""
+        ema = self.ema_inverse_dynamics
+        return ema if ema is not None else self.inverse_dynamics
 
     def get_extra_state(self) -> dict:
         """The EMA schedule's counter travels with the state dict (a resumed run continues it)."""
@@ -259,14 +278,17 @@ class DiffuserLearner(Learner):
         self.num_updates += 1
         # what the step did to the EMA ("copy", "lerp" or None): SWA copies the assembled
         # kernels in the copy phase and re-zeroes the EMA only when it changed
-        self.last_ema_update = ema_step(
-            self.unet,
-            self.ema_unet,
+        schedule = (
             self.num_updates,
             int(self.config["ema_start"]),
             int(self.config["ema_every"]),
             float(self.config["ema_decay"]),
         )
+        self.last_ema_update = ema_step(self.unet, self.ema_unet, *schedule)
+        if self.ema_inverse_dynamics is not None and any(
+            p.requires_grad for p in self.inverse_dynamics.parameters()
+        ):
+            ema_step(self.inverse_dynamics, self.ema_inverse_dynamics, *schedule)
 
     # acting ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -308,7 +330,7 @@ class DiffuserLearner(Learner):
         """Actions (B, act_dim) in [-1, 1] for normalized observations (B, obs_dim)."""
         window = self.plan(observations, generator=generator, task=task)
         pairs = torch.cat([observations, window[:, 1]], dim=-1)
-        return self.inverse_dynamics(pairs).clamp(-1.0, 1.0)
+        return self.acting_inverse_dynamics(pairs).clamp(-1.0, 1.0)
 
     @torch.no_grad()
     def label_actions(
@@ -318,10 +340,9 @@ class DiffuserLearner(Learner):
         task: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Actions for given transitions (generative replay labels generated windows with the
-        previous learner): the inverse dynamics of (s_t, s_t+1)."""
-        return self.inverse_dynamics(torch.cat([observations, next_observations], dim=-1)).clamp(
-            -1.0, 1.0
-        )
+        previous learner): the inverse dynamics it acts with, on (s_t, s_t+1)."""
+        pairs = torch.cat([observations, next_observations], dim=-1)
+        return self.acting_inverse_dynamics(pairs).clamp(-1.0, 1.0)
 
     @staticmethod
     def scale_width(config: dict, width: int) -> dict:

@@ -42,6 +42,12 @@ class Strategy:
     # batch all tasks' envs into one call (False where learner_for swaps weights or masks)
     shared_network = True
 
+    @classmethod
+    def config_error(cls, config: dict) -> str | None:
+        """Why a resolved config cannot run under this strategy (None: it can); checked when
+        the config is resolved, so the refusal is one line and exit 2 before any job."""
+        return None
+
     def __init__(self, method, config: dict):
         self.method = method
         self.config = config

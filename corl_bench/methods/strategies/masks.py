@@ -256,12 +256,11 @@ class SelectiveWeightsActivation(Strategy):
 
     # the parameters the masks do not cover ---------------------------------------------
     def _is_per_task(self, name: str) -> bool:
+        # the inverse dynamics and its EMA copy (learner.ema_inverse_dynamics) share one rule
+        inverse = name.split(".", 1)[0] in ("inverse_dynamics", "ema_inverse_dynamics")
         if self.config.get("unmasked", "per_task") != "per_task":
-            return (
-                name.startswith("inverse_dynamics")
-                and self.config.get("inverse_dynamics") == "per_task"
-            )
-        if name.startswith("inverse_dynamics"):
+            return inverse and self.config.get("inverse_dynamics") == "per_task"
+        if inverse:
             return self.config.get("inverse_dynamics", "shared") == "per_task"
         return True
 

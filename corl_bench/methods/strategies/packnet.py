@@ -32,6 +32,15 @@ PRUNABLE = (nn.Linear, nn.Conv1d, nn.ConvTranspose1d)
 class PackNet(Strategy):
     shared_network = False  # learner_for loads the task's masks
 
+    @classmethod
+    def config_error(cls, config: dict) -> str | None:
+        if config.get("learner", {}).get("ema_inverse_dynamics"):
+            return (
+                "packnet prunes the online inverse dynamics, which an EMA copy would not "
+                "follow: learner.ema_inverse_dynamics needs another strategy"
+            )
+        return None
+
     def setup(self) -> None:
         super().setup()
         networks = (
