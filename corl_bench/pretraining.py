@@ -49,6 +49,7 @@ from corl_bench import checkpoint as checkpoints
 from corl_bench.atomic import atomic_write_bytes
 from corl_bench.config import resolve_config
 from corl_bench.errors import UsageError, unknown_choice
+from corl_bench.methods.registry import learner_class
 from corl_bench.paths import cache_root
 from corl_bench.progress import format_duration
 from corl_bench.results import write_json
@@ -71,8 +72,6 @@ CW10 = (
 D4RL_QUALITIES = ("random", "medium", "expert", "medium-expert", "medium-replay", "full-replay")
 # the keys of the card's strategy section that shape pre-training (with their L2M values there)
 PRETRAIN_KEYS = ("pretrain_lr", "pretrain_weight_decay", "pretrain_warmup_steps", "pretrain_lr_min")
-# learner keys read only at evaluation: they do not change the backbone
-EVALUATION_ONLY = ("target_return",)
 
 
 def default_source(sequence: SequenceSpec) -> str:
@@ -205,16 +204,18 @@ def backbone_settings(
     method: str, source: str, config: dict, sequence: SequenceSpec, limit: int | None = None
 ) -> dict:
     """Everything that changes the pre-trained backbone: the learner (its architecture and
-    training keys, not its evaluation-only ``target_return``), the alignment, the
+    training keys, not those it reads only when acting: ``Learner.evaluation_only``, the
+    target return and the DT's action selection), the alignment, the
     pre-training optimizer keys and steps, the data size, the precision, the pre-training
     tasks and the sequence's padded widths."""
     run, strategy = config["run"], config.get("strategy", {})
+    evaluation_only = learner_class(config["method"]["learner"]).evaluation_only
     return {
         "method": method,
         "learner_kind": config["method"]["learner"],
         "source": source,
         "limit": limit,
-        "learner": {k: v for k, v in sorted(config["learner"].items()) if k not in EVALUATION_ONLY},
+        "learner": {k: v for k, v in sorted(config["learner"].items()) if k not in evaluation_only},
         "alignment": {k: v for k, v in sorted(config.get("alignment", {}).items())},
         "pretrain": {k: strategy.get(k) for k in PRETRAIN_KEYS},
         "run": {

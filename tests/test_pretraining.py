@@ -14,6 +14,7 @@ import torch
 from corl_bench.config import resolve_config
 from corl_bench.errors import UsageError
 from corl_bench.methods.catalog import create_method
+from corl_bench.methods.learners.dt import DecisionTransformerLearner
 from corl_bench.pretraining import (
     CW10,
     backbone_file,
@@ -86,9 +87,8 @@ def test_backbone_key_changes_with_every_setting_that_changes_the_backbone():
         config = resolve_config("l2m", seq, "smoke", ["strategy.backbone=pretrained", *assignments])
         return backbone_key("l2m", "d4rl-disjoint-levels", config, seq)
 
-    changes = [
-        f"learner.{k}={_other(v)}" for k, v in base["learner"].items() if k != "target_return"
-    ]
+    acting = DecisionTransformerLearner.evaluation_only
+    changes = [f"learner.{k}={_other(v)}" for k, v in base["learner"].items() if k not in acting]
     changes += [f"alignment.{k}={_other(v)}" for k, v in base["alignment"].items()]
     changes += [
         "run.pretrain_steps=21",
@@ -113,6 +113,7 @@ def test_backbone_key_changes_with_every_setting_that_changes_the_backbone():
         "strategy.rank=4",
         "strategy.pull_coefficient=0.1",
         "learner.target_return.hopper=1.0",
+        "learner.action_selection=mean",  # how the DT acts, not what it learns
     ):
         assert key_with(same) == key, same
 
@@ -125,7 +126,7 @@ def _other(value):
     if value is None:
         return 17
     if isinstance(value, str):
-        return {"lower": "center", "output": "input"}.get(value, value + "x")
+        return {"lower": "center", "output": "input", "gelu": "gelu_new"}.get(value, value + "x")
     return value
 
 

@@ -25,6 +25,9 @@ class Learner(nn.Module):
     # resolved (corl_bench/config.py check_ranges), so a bad --set is one line and exit 2
     # before any job starts, not a job that fails when it builds its learner
     choices: dict[str, tuple] = {}
+    # card keys read only when the learner acts: they never change what it learns, so a
+    # pre-trained backbone's cache key leaves them out (corl_bench/pretraining.py)
+    evaluation_only: tuple[str, ...] = ("target_return",)
     needs_task_id = (
         False  # True when ``predict`` needs the task id (a one-hot input, a head per task)
     )

@@ -287,6 +287,7 @@ class DecisionTransformerLearner(Learner):
         "action_selection": ACTION_SELECTIONS,
         "decode": DECODINGS,
     }
+    evaluation_only = ("target_return", "action_selection")
     # acting decodes each action dimension from cached keys and values (``_cached_logits``)
     # instead of the whole context again per dimension: the same logits to float rounding,
     # 1 + act_dim tokens through the blocks per step instead of act_dim x the context's;
