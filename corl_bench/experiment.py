@@ -23,7 +23,7 @@ from corl_bench.executors import Executor, InProcessExecutor, Job, JobContext
 from corl_bench.flags import parse_list
 from corl_bench.methods.catalog import create_method, method_names
 from corl_bench.progress import ProgressLog
-from corl_bench.protocol.driver import RunOutcome, load_datasets
+from corl_bench.protocol.driver import RunOutcome, load_datasets, process_commit
 from corl_bench.results import run_dir, write_json
 from corl_bench.sequences import get_sequence
 
@@ -75,6 +75,7 @@ def plan_experiment(
     tuned: bool = False,
     param_budget: int | None = None,
 ) -> ExperimentPlan:
+    process_commit()  # the commit of the code this process loaded, before any data build
     sequence = get_sequence(sequence_name)
     sequence.require_available()
     if methods == ["all"]:

@@ -596,3 +596,34 @@ def test_the_per_task_table_matches_hand_computed_matrices(tmp_path):
         "| finetune | 0.700 -> 0.350 | 0.950 -> 0.350 | 0.800 | 0.78 / 1.00 / 1.00 | 2 |" in table
     )
     assert "| separate | 0.900 -> 0.900 | 0.950 -> 0.950 | 0.800 | - | 2 |" in table
+
+
+def test_a_process_names_one_commit_for_all_its_jobs(monkeypatch):
+    """env.json's commit is read once per process (the code it loaded), not at each job's
+    start: a checkout that moves on while a run goes does not relabel its later jobs."""
+    from corl_bench.protocol import driver
+
+    calls = []
+
+    def fake_run(*args, **kwargs):
+        calls.append(args)
+        return subprocess.CompletedProcess(args, 0, stdout=f"{len(calls):040d}\n", stderr="")
+
+    driver.process_commit.cache_clear()
+    monkeypatch.setattr(driver.subprocess, "run", fake_run)
+    try:
+        first = driver.environment_record("cpu")["git_commit"]
+        second = driver.environment_record("cpu")["git_commit"]
+    finally:
+        driver.process_commit.cache_clear()
+    assert first == second == f"{1:040d}" and len(calls) == 1
+
+
+@pytest.mark.parametrize(
+    "sequence, words",
+    [("d4rl-m", "not the original D4RL files"), ("cw10", "Meta-World v3's scripted experts")],
+)
+def test_the_data_note_names_the_sequences_own_data(sequence, words):
+    from corl_bench.report.page import _data_note
+
+    assert words in _data_note(sequence)

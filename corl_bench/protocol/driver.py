@@ -11,6 +11,7 @@ point during the task's phase).
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import subprocess
@@ -71,16 +72,13 @@ def cpu_model() -> str | None:
     return platform.processor() or None
 
 
-def environment_record(device: str, dataset_ids: dict[str, str] | None = None) -> dict:
-    """What ran this: package and library versions, git commit, hardware, when (UTC, to
-    the second: the results pages stamp the runs' date from it, not the reader's clock),
-    and which build of each task's data (``data_sha256``: task -> the SHA-256 of its
-    ``main_data.hdf5``, None where the data has no build record)."""
-    import gymnasium
-    import mujoco
-
+@functools.cache
+def process_commit() -> str | None:
+    """The checkout's commit, read once per process: the code a process runs is the code it
+    loaded when it started, so every job of one ``corl-bench run`` names the same commit,
+    even when the checkout moves on while it runs."""
     try:
-        commit = (
+        return (
             subprocess.run(
                 ["git", "rev-parse", "HEAD"],
                 cwd=PROJECT_ROOT,
@@ -91,10 +89,20 @@ def environment_record(device: str, dataset_ids: dict[str, str] | None = None) -
             or None
         )
     except (OSError, subprocess.SubprocessError):
-        commit = None
+        return None
+
+
+def environment_record(device: str, dataset_ids: dict[str, str] | None = None) -> dict:
+    """What ran this: package and library versions, git commit, hardware, when (UTC, to
+    the second: the results pages stamp the runs' date from it, not the reader's clock),
+    and which build of each task's data (``data_sha256``: task -> the SHA-256 of its
+    ``main_data.hdf5``, None where the data has no build record)."""
+    import gymnasium
+    import mujoco
+
     record = {
         "corl_bench": __version__,
-        "git_commit": commit,
+        "git_commit": process_commit(),
         "python": platform.python_version(),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),

@@ -41,9 +41,17 @@ EXPERIMENT_RECORD = "experiment.json"
 DEFAULT_MAX_EXPORT_BYTES = 5_000_000
 DEFAULT_CLAIMS = PROJECT_ROOT / "results" / "claims.yaml"
 DEFAULT_JOBS = 2
+# where a sequence's data comes from, by env family (SequenceSpec's task kinds)
+DATA_SOURCES = {
+    "mujoco": "datasets regenerated from the shipped SAC behaviour policies on gymnasium's "
+    "MuJoCo v5 environments, not the original D4RL files",
+    "antdir": "datasets regenerated from the shipped SAC behaviour policies on gymnasium's "
+    "MuJoCo v5 Ant, not the original Ant-dir files",
+    "metaworld": "datasets rolled out by Meta-World v3's scripted experts with Gaussian action "
+    "noise, not the agents' replay buffers L2M trained on",
+}
 DATA_NOTE = (
-    "Ours are on rebuilt data (datasets regenerated from the shipped SAC behaviour policies on "
-    "gymnasium's MuJoCo v5 environments, not the original D4RL / Ant-dir files) at a CPU "
+    "Ours are on rebuilt data ({sources}) at a CPU "
     "budget, so the comparison with the paper is qualitative: each verdict compares our "
     "methods with each other through their 95% CIs (holds, does not hold, or cannot tell when "
     "the CIs overlap or a method has a single seed, whose CI is a point); the paper's numbers "
@@ -337,6 +345,17 @@ def _figures(records, intervals, sequence: str, figure_dir: Path) -> list[tuple[
 
 
 # the page -------------------------------------------------------------------------------
+def _data_note(sequence: str) -> str:
+    from corl_bench.errors import UsageError
+    from corl_bench.sequences import get_sequence
+
+    try:
+        kinds = sorted({task.kind for task in get_sequence(sequence).tasks})
+    except UsageError:  # a sequence this checkout no longer knows: the MuJoCo wording
+        kinds = ["mujoco"]
+    return DATA_NOTE.format(sources="; ".join(DATA_SOURCES.get(k, k) for k in kinds))
+
+
 def _claims_section(claims_path: Path | None, intervals, sequence: str, root: Path) -> list[str]:
     from corl_bench.report import claims as claims_module
     from corl_bench.report.document import Table, markdown_table
@@ -346,7 +365,7 @@ def _claims_section(claims_path: Path | None, intervals, sequence: str, root: Pa
         return lines + ["No claims file (`--claims`).", ""]
     claims = claims_module.load_claims(claims_path)
     rows = claims_module.claim_rows(claims, intervals, sequence)
-    lines += [DATA_NOTE, ""]
+    lines += [_data_note(sequence), ""]
     if rows:
         table = Table(
             f"Claims on {sequence}",
