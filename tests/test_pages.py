@@ -624,6 +624,6 @@ def test_a_process_names_one_commit_for_all_its_jobs(monkeypatch):
     [("d4rl-m", "not the original D4RL files"), ("cw10", "Meta-World v3's scripted experts")],
 )
 def test_the_data_note_names_the_sequences_own_data(sequence, words):
-    from corl_bench.report.page import _data_note
+    from corl_bench.report.page import data_note
 
-    assert words in _data_note(sequence)
+    assert words in data_note(sequence)

@@ -345,7 +345,9 @@ def _figures(records, intervals, sequence: str, figure_dir: Path) -> list[tuple[
 
 
 # the page -------------------------------------------------------------------------------
-def _data_note(sequence: str) -> str:
+def data_note(sequence: str) -> str:
+    """The page's sentence on where the sequence's data comes from and what that means for
+    comparing with the paper."""
     from corl_bench.errors import UsageError
     from corl_bench.sequences import get_sequence
 
@@ -365,7 +367,7 @@ def _claims_section(claims_path: Path | None, intervals, sequence: str, root: Pa
         return lines + ["No claims file (`--claims`).", ""]
     claims = claims_module.load_claims(claims_path)
     rows = claims_module.claim_rows(claims, intervals, sequence)
-    lines += [_data_note(sequence), ""]
+    lines += [data_note(sequence), ""]
     if rows:
         table = Table(
             f"Claims on {sequence}",
