@@ -140,8 +140,21 @@ REVISIONS: dict[str, dict[int, str]] = {
 # Settings that change only how a trained learner acts, never its training: ``--also KEY=VALUE``
 # evaluates each point a second time with one of them, recorded as the row with the setting
 # added (``dt [..., learner.action_selection=mean]``), on the same trained state, so a
-# variant costs an evaluation, not a training. Each maps to the learners' setter.
-EVALUATION_ONLY: dict[str, str] = {"learner.action_selection": "set_action_selection"}
+# variant costs an evaluation, not a training. The keys are those the learners declare
+# (``Learner.evaluation_only``) that a trained learner can switch (a ``set_<key>`` method);
+# each maps to that setter.
+def _switchable_evaluation_keys() -> dict[str, str]:
+    from corl_bench.methods.registry import registered
+
+    return {
+        f"learner.{key}": f"set_{key}"
+        for learner in registered("learner").values()
+        for key in learner.evaluation_only
+        if callable(getattr(learner, f"set_{key}", None))
+    }
+
+
+EVALUATION_ONLY: dict[str, str] = _switchable_evaluation_keys()
 
 
 def evaluation_variants(sets: tuple[str, ...], also: list[str]) -> list[tuple[str, ...]]:
