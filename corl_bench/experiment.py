@@ -191,6 +191,12 @@ def execute(
     check_tracker(tracker)
     executor = executor or InProcessExecutor()
     check_output(plan.out, resume, force)
+    from corl_bench.pretraining import check_backbone_path, resolve_backbone
+
+    for config in plan.configs.values():  # a backbone file the user names: before the data
+        if config.get("strategy", {}).get("backbone") == "pretrained":
+            if config["strategy"].get("backbone_path"):
+                check_backbone_path(config, plan.sequence)
     started = time.perf_counter()
     first = next(iter(plan.configs.values()))["run"]
     sources = next(iter(plan.configs.values()))["data"]["sources"]
@@ -212,8 +218,6 @@ def execute(
     )
     if not isinstance(executor, InProcessExecutor):
         datasets = None  # each worker loads its own
-    from corl_bench.pretraining import resolve_backbone
-
     for (
         name,
         config,

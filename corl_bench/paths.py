@@ -9,6 +9,8 @@ from pathlib import Path
 PROJECT_ROOT = Path(os.environ.get("CORL_BENCH_HOME", Path(__file__).resolve().parent.parent))
 CARDS_DIR = PROJECT_ROOT / "methods"
 DATASETS_SPEC_DIR = PROJECT_ROOT / "datasets"
+# pre-trained backbones shipped with the repository, found when the cache lacks them
+SHIPPED_BACKBONES_DIR = DATASETS_SPEC_DIR / "backbones"
 MINARI_NAMESPACE = "corl_bench"
 
 

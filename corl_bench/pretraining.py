@@ -26,9 +26,11 @@ card's ``strategy.pretrain_*`` keys.
 ``corl-bench run`` pre-trains whatever a run with ``strategy.backbone=pretrained`` lacks, from
 the run's own resolved config (its ``--set`` assignments included). The cache file's name
 carries a digest of every setting that changes the backbone (:func:`backbone_settings`), so
-a run never loads a backbone of another configuration. An interrupted pre-training resumes
-from its last checkpoint (``<name>.partial.pt`` beside the backbone, same key) to the
-backbone the uninterrupted one gives.
+a run never loads a backbone of another configuration. A backbone shipped under
+``datasets/backbones/`` (the same file name and sidecar, its sha256 checked) stands in for
+a cached one, so a run whose settings match it needs no pre-training. An interrupted
+pre-training resumes from its last checkpoint (``<name>.partial.pt`` beside the backbone,
+same key) to the backbone the uninterrupted one gives.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ from corl_bench.atomic import atomic_write_bytes
 from corl_bench.config import resolve_config
 from corl_bench.errors import UsageError, unknown_choice
 from corl_bench.methods.registry import learner_class
-from corl_bench.paths import cache_root
+from corl_bench.paths import SHIPPED_BACKBONES_DIR, cache_root
 from corl_bench.progress import format_duration
 from corl_bench.results import write_json
 from corl_bench.sequences import SequenceSpec, TaskSpec, adhoc_sequence
@@ -250,6 +252,64 @@ def backbone_file(
     return cache_root() / "backbones" / f"{method}-{label}-{preset}-{key}.pt"
 
 
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def find_backbone(
+    method: str, source: str, config: dict, sequence: SequenceSpec, limit: int | None = None
+) -> Path | None:
+    """The backbone ``config`` needs, checked: the cache's, else the one shipped under
+    ``datasets/backbones/`` with the same name (so the same key); None when neither has it.
+    A shipped backbone is what ``corl-bench pretrain`` wrote, sidecar included: a run that
+    finds it skips the pre-training its settings would otherwise pay for."""
+    cached = backbone_file(method, source, config, sequence, limit)
+    if cached.exists():
+        check_backbone(cached, shipped=False)
+        return cached
+    shipped = SHIPPED_BACKBONES_DIR / cached.name
+    if shipped.exists():
+        check_backbone(shipped, shipped=True)
+        return shipped
+    return None
+
+
+def check_backbone(path: Path, shipped: bool) -> dict:
+    """A backbone file's sidecar: present, readable, of this file's key and, where it holds a
+    checksum (every shipped one must), of these very bytes. Returns the sidecar."""
+    sidecar = path.with_suffix(".json")
+    where = "shipped backbone" if shipped else "cached backbone"
+    try:
+        meta = json.loads(sidecar.read_text())
+    except (OSError, ValueError) as error:
+        raise UsageError(
+            f"{where} {path} has no readable sidecar {sidecar.name} ({error.__class__.__name__}); "
+            "delete the file to pre-train it again"
+        ) from None
+    key = path.stem.rsplit("-", 1)[-1]
+    if not isinstance(meta, dict) or meta.get("key") != key:
+        raise UsageError(
+            f"{where} {path}: its sidecar {sidecar.name} is not of key {key}; "
+            "delete both to pre-train it again"
+        )
+    digest = meta.get("sha256")
+    if digest is None and shipped:
+        raise UsageError(
+            f"{where} {path}: its sidecar {sidecar.name} holds no sha256; a shipped backbone "
+            "must carry the checksum `corl-bench pretrain` writes"
+        )
+    if digest is not None and file_sha256(path) != digest:
+        raise UsageError(
+            f"{where} {path} does not match the sha256 in {sidecar.name} (corrupted or "
+            "replaced); delete both to pre-train it again"
+        )
+    return meta
+
+
 # the schedule ------------------------------------------------------------------------------
 # an interrupted pre-training continues from its last checkpoint (every CHECKPOINT_EVERY
 # steps, a multiple of the 500-step loss chunks), kept beside the backbone's file under the
@@ -420,6 +480,7 @@ def pretrain(
             "seconds": round(time.perf_counter() - started, 1),
             "transitions": int(sum(d.size for d in datasets)),
             "key": path.stem.rsplit("-", 1)[-1],
+            "sha256": file_sha256(path),
             "settings": settings,
         },
     )
@@ -451,15 +512,18 @@ def resolve_backbone(
     log=None,
     workers: int = 1,
 ) -> None:
-    """Point a ``backbone: pretrained`` config at its cached backbone, pre-training it from
-    this very config (the run's ``--set`` assignments included) if absent (``log`` and
-    ``workers``: as :func:`pretrain`)."""
+    """Point a ``backbone: pretrained`` config at its backbone (:func:`find_backbone`: cached
+    or shipped), pre-training it from this very config (the run's ``--set`` assignments
+    included) if absent (``log`` and ``workers``: as :func:`pretrain`)."""
     strategy = config.get("strategy", {})
-    if strategy.get("backbone") != "pretrained" or strategy.get("backbone_path"):
+    if strategy.get("backbone") != "pretrained":
+        return
+    if strategy.get("backbone_path"):
+        check_backbone_path(config, sequence)
         return
     source = strategy.get("pretrain_source") or default_source(sequence)
-    path = backbone_file(method, source, config, sequence)
-    if not path.exists():
+    path = find_backbone(method, source, config, sequence)
+    if path is None:
         path = pretrain(
             method,
             source,
@@ -474,3 +538,40 @@ def resolve_backbone(
     config.setdefault("provenance", {})["backbone"] = json.loads(
         path.with_suffix(".json").read_text()
     )
+
+
+def check_backbone_path(config: dict, sequence: SequenceSpec) -> None:
+    """A backbone file the user names (``strategy.backbone_path``), checked before any job
+    starts: it exists, loads as tensors (``weights_only``), and holds every backbone tensor
+    of this config's learner at its shape (a run's checkpoint, ``{"learners": [...]}``, too)."""
+    from corl_bench.methods.catalog import create_method
+
+    path = Path(str(config["strategy"]["backbone_path"])).expanduser()
+    if not path.is_file():
+        raise UsageError(f"strategy.backbone_path {path}: no such file")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many kinds for a file that is not its own
+        raise UsageError(
+            f"strategy.backbone_path {path} is not a torch state dict of tensors "
+            f"({error.__class__.__name__})"
+        ) from None
+    if isinstance(state, dict) and isinstance(state.get("learners"), list) and state["learners"]:
+        state = state["learners"][0]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise UsageError(f"strategy.backbone_path {path} is not a state dict of tensors")
+    probe = copy.deepcopy(config)
+    probe["strategy"] = {**probe["strategy"], "backbone": "first-task", "backbone_path": None}
+    wanted = create_method(probe, sequence, seed=0).strategy.learner.backbone_state_dict()
+    missing = [k for k in wanted if k not in state]
+    if missing:
+        raise UsageError(
+            f"strategy.backbone_path {path} lacks {len(missing)} of this learner's "
+            f"{len(wanted)} backbone tensors, e.g. {missing[0]}: a backbone of another learner?"
+        )
+    for key, tensor in wanted.items():
+        if tuple(state[key].shape) != tuple(tensor.shape):
+            raise UsageError(
+                f"strategy.backbone_path {path}: {key} is {tuple(state[key].shape)}, this "
+                f"config's learner needs {tuple(tensor.shape)} (another width or preset?)"
+            )

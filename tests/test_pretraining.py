@@ -381,3 +381,115 @@ def test_an_interrupted_pretraining_resumes_to_the_backbone_of_an_uninterrupted_
     assert all(torch.equal(uninterrupted[k], resumed[k]) for k in uninterrupted)
     record = json.loads(path.with_suffix(".json").read_text())
     assert record["steps"] == 7 and record["loss_last_chunk"] == pytest.approx(losses[-1])
+
+
+def test_a_shipped_backbone_stands_in_for_the_cache_and_is_checked(cw3, tmp_path, monkeypatch):
+    """A backbone shipped under datasets/backbones/ (the file and sidecar `pretrain` writes)
+    is what a run with its settings loads, with no pre-training; a shipped file whose bytes
+    or sidecar do not match is a usage error, never loaded."""
+    torch.set_num_threads(1)
+    import shutil
+
+    import corl_bench.pretraining as pretraining
+
+    sets = ["strategy.backbone=pretrained", "learner.hidden=12", "run.pretrain_steps=3"]
+    config = resolve_config("l2m", cw3, "smoke", sets)
+    # two pre-training tasks, not MT40's 40; shipped under the name of the full source's key
+    small = pretraining.pretrain(
+        "l2m", "mt40", cw3, "smoke", config=config, progress=False, limit=2
+    )
+    built = backbone_file("l2m", "mt40", config, cw3)
+    shipped = tmp_path / "backbones"
+    shipped.mkdir()
+    shutil.move(small, shipped / built.name)
+    record = json.loads(small.with_suffix(".json").read_text())
+    key = built.stem.rsplit("-", 1)[-1]
+    (shipped / built.with_suffix(".json").name).write_text(json.dumps({**record, "key": key}))
+    monkeypatch.setattr(pretraining, "SHIPPED_BACKBONES_DIR", shipped)
+
+    def refused(*args, **kwargs):
+        raise AssertionError("pre-trained although a shipped backbone matches")
+
+    monkeypatch.setattr(pretraining, "pretrain", refused)
+    config = resolve_config("l2m", cw3, "smoke", sets)
+    resolve_backbone("l2m", config, cw3, "smoke", progress=False)
+    assert config["strategy"]["backbone_path"] == str(shipped / built.name)
+    assert config["provenance"]["backbone"]["sha256"] == pretraining.file_sha256(
+        shipped / built.name
+    )
+    # a shipped backbone of other settings is not this one: another key, so pre-training
+    with pytest.raises(AssertionError, match="pre-trained although"):
+        resolve_backbone("l2m", resolve_config("l2m", cw3, "smoke", sets + ["learner.layers=2"]),
+                         cw3, "smoke", progress=False)  # fmt: skip
+    sidecar = shipped / built.with_suffix(".json").name
+    record = json.loads(sidecar.read_text())
+    data = bytearray((shipped / built.name).read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (shipped / built.name).write_bytes(bytes(data))
+    with pytest.raises(UsageError, match="does not match the sha256"):
+        resolve_backbone("l2m", resolve_config("l2m", cw3, "smoke", sets), cw3, "smoke")
+    sidecar.write_text(json.dumps({k: v for k, v in record.items() if k != "sha256"}))
+    with pytest.raises(UsageError, match="holds no sha256"):
+        resolve_backbone("l2m", resolve_config("l2m", cw3, "smoke", sets), cw3, "smoke")
+    sidecar.write_text("{")
+    with pytest.raises(UsageError, match="no readable sidecar"):
+        resolve_backbone("l2m", resolve_config("l2m", cw3, "smoke", sets), cw3, "smoke")
+
+
+def test_the_shipped_d4rl_backbone_is_found_by_its_documented_settings():
+    """The backbone in datasets/backbones/ is the one the quick pre-trained l2m of d4rl-m
+    resolves to (docs/methods/l2m.md's command), and its checksum holds."""
+    from corl_bench.paths import SHIPPED_BACKBONES_DIR
+    from corl_bench.pretraining import check_backbone, find_backbone
+
+    d4rl = get_sequence("d4rl-m")
+    sets = [
+        "strategy.backbone=pretrained",
+        "run.pretrain_steps=50000",
+        "strategy.pretrain_warmup_steps=200",
+    ]
+    config = resolve_config("l2m", d4rl, "quick", sets)
+    found = find_backbone("l2m", "d4rl-disjoint-levels", config, d4rl)
+    assert found is not None and found.parent == SHIPPED_BACKBONES_DIR
+    record = check_backbone(found, shipped=True)
+    assert record["steps"] == 50000
+    assert record["tasks"] == [
+        f"{env}-{level}" for level in ("random", "expert") for env in d4rl.task_names
+    ]
+    assert all(check_backbone(p, shipped=True) for p in SHIPPED_BACKBONES_DIR.glob("*.pt"))
+
+
+@pytest.mark.parametrize(
+    "make, expected",
+    [
+        (lambda p: None, "no such file"),
+        (lambda p: p.write_bytes(b"garbage"), "is not a torch state dict of tensors"),
+        (lambda p: torch.save({"x": 1}, p), "is not a state dict of tensors"),
+        (lambda p: torch.save({"x": torch.zeros(1)}, p), "lacks"),
+    ],
+)
+def test_a_bad_backbone_path_is_one_line_exit_2_before_any_file(make, expected, tmp_path, capfd):
+    from corl_bench.cli import main
+
+    path = tmp_path / "backbone.pt"
+    make(path)
+    out = tmp_path / "exp"
+    capfd.readouterr()
+    argv = ["run", "--methods", "l2m", "--seq", "cw3", "--preset", "smoke", "--seeds", "0"]
+    argv += ["--set", "strategy.backbone=pretrained", "--set", f"strategy.backbone_path={path}"]
+    assert main(argv + ["--out", str(out), "--no-progress"]) == 2
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0], lines
+    assert not out.exists()
+
+
+def test_a_backbone_of_another_width_is_refused_by_shape(cw3):
+    sets = ["strategy.backbone=pretrained", "learner.hidden=12", "run.pretrain_steps=2"]
+    import corl_bench.pretraining as pretraining
+
+    narrow = pretraining.pretrain("l2m", "mt40", cw3, "smoke", sets, progress=False, limit=2)
+    config = resolve_config(
+        "l2m", cw3, "smoke", ["strategy.backbone=pretrained", f"strategy.backbone_path={narrow}"]
+    )
+    with pytest.raises(UsageError, match=r"this config's learner needs"):
+        resolve_backbone("l2m", config, cw3, "smoke")
