@@ -423,7 +423,9 @@ def test_fairness_says_whether_the_tuning_budget_was_one(tmp_path):
     legend = fairness_table(build_fairness(load_experiment(tmp_path)), SEQUENCE).legend
     assert legend.endswith(
         "Tuned on one budget (10 trials at quick, tuning seed 10000): ewc-bc, l2-bc. "
-        "At their card's values (untuned): vqcd."
+        "At their card's values (untuned): vqcd. The same budget for them would be about "
+        "1 core-minute of jobs at their wall times here (10 runs each), against about "
+        "2 core-minutes for the tuned ones."
     )
 
     _write_run(

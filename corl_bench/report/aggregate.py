@@ -222,6 +222,8 @@ def _tuning(config: dict) -> dict:
         "study": tuned.get("study"),
         "tuning_preset": tuned.get("preset"),
         "tuning_budget": tuning_budget(tuned) if values else None,
+        # runs per trial: one per tuning seed (what a trial of the budget costs, in jobs)
+        "tuning_seed_count": len(tuned.get("tuning_seeds") or [0]) if values else None,
     }
 
 

@@ -268,7 +268,38 @@ def _budget_sentence(part: pd.DataFrame) -> str:
         )
     if untuned:
         sentence += f" At their card's values (untuned): {', '.join(untuned)}."
+        if len(budgets) == 1:
+            sentence += _untuned_cost(tuned, continual, untuned)
     return sentence
+
+
+def _untuned_cost(tuned: pd.DataFrame, continual: pd.DataFrame, untuned: list[str]) -> str:
+    """What the one budget would cost the untuned methods, from this page's job walls: trials
+    x runs per trial x the method's mean job wall (a trial is a run of the sequence on each
+    tuning seed), beside what it cost the tuned ones by the same measure. A trial the pruner
+    cuts costs less, so both are upper estimates."""
+    trials = tuned["trials"].dropna()
+    seeds = tuned["tuning_seed_count"].dropna()
+    if not len(trials) or not len(seeds):
+        return ""
+    runs = float(trials.iloc[0]) * float(seeds.iloc[0])
+    walls = continual.set_index("method")["wall_time_s"]
+    spent = runs * float(walls[tuned["method"]].sum()) / 3600
+    needed = runs * float(walls[untuned].sum()) / 3600
+    if not (np.isfinite(spent) and np.isfinite(needed)):
+        return ""
+    return (
+        f" The same budget for them would be about {_core_time(needed)} of jobs at their "
+        f"wall times here ({runs:.0f} runs each), against about {_core_time(spent)} for the "
+        "tuned ones."
+    )
+
+
+def _core_time(hours: float) -> str:
+    if hours < 1:
+        minutes = f"{hours * 60:.0f}"
+        return f"{minutes} core-minute" + ("" if minutes == "1" else "s")
+    return f"{hours:.0f} core-hours" if hours >= 10 else f"{hours:.1f} core-hours"
 
 
 # renderers ------------------------------------------------------------------------------
