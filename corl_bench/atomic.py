@@ -1,4 +1,5 @@
-"""Atomic file writes: a temporary file in the target's folder, fsync, then a rename over it.
+"""Atomic file writes: a temporary file in the target's folder, fsync, then a rename over it;
+and the one file checksum (:func:`file_sha256`) every sidecar records.
 
 A reader (or a run resumed after a kill) sees the previous file or the new one, never a
 truncated one. Every writer of results, checkpoints, behavior snapshots and report files
@@ -7,6 +8,7 @@ goes through :func:`atomic_write`.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from collections.abc import Callable
@@ -41,3 +43,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes (hex), read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

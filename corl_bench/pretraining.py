@@ -48,7 +48,7 @@ import torch
 from tqdm import tqdm
 
 from corl_bench import checkpoint as checkpoints
-from corl_bench.atomic import atomic_write_bytes
+from corl_bench.atomic import atomic_write_bytes, file_sha256
 from corl_bench.config import resolve_config
 from corl_bench.errors import UsageError, unknown_choice
 from corl_bench.methods.registry import learner_class
@@ -250,14 +250,6 @@ def backbone_file(
     label = source.replace(":", "-").replace(",", "+")
     key = backbone_key(method, source, config, sequence, limit)
     return cache_root() / "backbones" / f"{method}-{label}-{preset}-{key}.pt"
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def find_backbone(

@@ -19,7 +19,6 @@ approximate them):
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import time
@@ -31,6 +30,7 @@ import torch
 from tqdm import tqdm
 
 from corl_bench import __version__
+from corl_bench.atomic import file_sha256
 from corl_bench.data import store
 from corl_bench.envs import make_vector_env
 from corl_bench.envs.rollout import run_episodes
@@ -63,10 +63,6 @@ def behavior_name(task: TaskSpec) -> str:
     return "AntDirGoalConditioned-v0" if task.kind == "antdir" else str(task.env_id)
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def export_behavior(work_dir: Path, name: str, dest_root: Path | None = None) -> Path:
     """Copy a training run's snapshots into datasets/behavior/<name>/ with levels.json."""
     from corl_bench.data.behavior import select_levels
@@ -90,7 +86,7 @@ def export_behavior(work_dir: Path, name: str, dest_root: Path | None = None) ->
                 "step": step,
                 "eval_return_mean": mean,
                 "eval_return_std": std,
-                "sha256": _sha256(pt),
+                "sha256": file_sha256(pt),
             }
             for step, mean, std, pt in levels["snapshots"]
         ],
@@ -251,7 +247,7 @@ def build_mujoco_dataset(
         else:
             actor = load_behavior_policy(snapshot_dir / segment.policy)
             act = _policy_fn(actor, task, task.act_dim)
-            digest = _sha256(snapshot_dir / segment.policy)
+            digest = file_sha256(snapshot_dir / segment.policy)
         # more seeds than episodes can possibly be needed: every episode has >= 1 step
         seeds = [
             data_episode_seed(build_seed, next_episode + k) for k in range(segment.transitions)

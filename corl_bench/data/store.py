@@ -7,7 +7,6 @@ it was built (builder, quality, noise, seeds, statistics) and the SHA-256 of its
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import warnings
@@ -16,6 +15,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from corl_bench.atomic import file_sha256
 from corl_bench.data import validate
 from corl_bench.data.dataset import OfflineDataset
 from corl_bench.errors import UsageError, unknown_choice
@@ -37,14 +37,6 @@ def dataset_path(dataset: str) -> Path:
 
 def exists(dataset: str) -> bool:
     return (dataset_path(dataset) / "data" / SIDECAR).exists()
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def write_dataset(
@@ -94,7 +86,7 @@ def write_dataset(
     data_dir = target / "data"
     sidecar = dict(metadata)
     sidecar["dataset_id"] = dataset
-    sidecar["sha256"] = {name: _sha256(data_dir / name) for name in CHECKSUMMED}
+    sidecar["sha256"] = {name: file_sha256(data_dir / name) for name in CHECKSUMMED}
     write_json(data_dir / SIDECAR, sidecar)
     return target
 
@@ -145,7 +137,7 @@ def verify(dataset: str) -> list[str]:
         path = data_dir / name
         if not path.exists():
             problems.append(f"{name} is missing")
-        elif _sha256(path) != sidecar["sha256"][name]:
+        elif file_sha256(path) != sidecar["sha256"][name]:
             problems.append(f"{name} does not match its recorded SHA-256 (corrupted or truncated)")
     if problems:
         return problems
@@ -178,7 +170,7 @@ def load(dataset: str, drop_nonfinite: bool = False) -> OfflineDataset:
     data_dir = dataset_path(dataset) / "data"
     for name in CHECKSUMMED:  # a flipped byte reads fine and trains on garbage: check first
         path = data_dir / name
-        if not path.exists() or _sha256(path) != sidecar.get("sha256", {}).get(name):
+        if not path.exists() or file_sha256(path) != sidecar.get("sha256", {}).get(name):
             raise UsageError(
                 f"dataset '{dataset}' is corrupted ({name} is missing or does not match its "
                 f"recorded SHA-256); {rebuild}"
