@@ -53,6 +53,10 @@ def test_it_evaluates_a_job_as_the_run_did(l2m_job, capsys):
     assert returns == pytest.approx(run_returns, abs=5e-4)
     shares = [line.split()[3] for line in lines[2:5]]  # the "owned" column of the data's picks
     assert all(0.0 <= float(share) <= 1.0 for share in shares)
+    # the picks at the episodes' first steps: one episode per task here (one env, one
+    # episode), its length a MetaWorld episode's 200 steps
+    starts = [line.split("at t=0 (")[1] for line in evaluated]
+    assert all(s.startswith("1 episode starts, mean length 200)") for s in starts), starts
 
 
 def test_a_folder_that_is_not_an_l2m_job_is_one_line_and_exit_2(tmp_path, l2m_job, capsys):

@@ -23,10 +23,12 @@ task's key.
 ``run.eval_episodes`` and ``run.num_envs``, its seed's episode seeds, task-aware unless the
 run was ``--task-agnostic``: the scores of the checkpoint's last matrix row, which each line
 shows beside R[i, i]), counting the picks at every env step, on the states the policy
-visits; then once more with matching restricted to the modulators the task owns (an oracle
-that knows the task id, which L2M's matching does not have), on the same weights and episode
-seeds. Where the restricted score is the task's R[i, i] and the plain one is lower, the
-forgetting is all matching. Nothing is written.
+visits, and apart the picks at each episode's first step (``at t=0``, where the episode's
+state is the environment's initial one), beside the episodes' mean length; then once more
+with matching restricted to the modulators the task owns (an oracle that knows the task id,
+which L2M's matching does not have), on the same weights and episode seeds. Where the
+restricted score is the task's R[i, i] and the plain one is lower, the forgetting is all
+matching. Nothing is written.
 """
 
 from __future__ import annotations
@@ -120,6 +122,7 @@ def evaluation_lines(method, sequence, config: dict, trained: int, matrix) -> li
     pool = strategy.pool
     owners = _trained_by({int(k): list(v) for k, v in strategy.usage.items()})
     picks: list[torch.Tensor] = []
+    first_picks: list[torch.Tensor] = []  # at each episode's first step
     select = pool.select
     oracle: list[list[int] | None] = [None]  # the modulators an oracle step may match
 
@@ -133,7 +136,22 @@ def evaluation_lines(method, sequence, config: dict, trained: int, matrix) -> li
         index = select(query, training=training, action_mask=action_mask)
         if not training:
             picks.append(index.detach().clone())
+            if steps_now[0] is not None and len(steps_now[0]) == len(index):
+                first_picks.append(index[steps_now[0] == 0].detach().clone())
+        steps_now[0] = None
         return index
+
+    # the timesteps of the segment whose query is matched next: picks at timestep 0 are at
+    # an episode's first step
+    learner = strategy.learner_for(0)
+    query_embedding = learner.query_embedding
+    steps_now: list[torch.Tensor | None] = [None]
+
+    def recording_steps(segment):
+        steps_now[0] = segment["timesteps"][:, -1].detach().clone()
+        return query_embedding(segment)
+
+    learner.query_embedding = recording_steps
 
     pool.select = counting
     run = config.get("run", {})
@@ -154,10 +172,16 @@ def evaluation_lines(method, sequence, config: dict, trained: int, matrix) -> li
     try:
         for index, task in enumerate(sequence.tasks[:trained]):
             picks.clear()
+            first_picks.clear()
             score = evaluator.evaluate_task(method, task)
             chosen = torch.cat(picks) if picks else torch.zeros(0, dtype=torch.long)
             shares = torch.bincount(chosen, minlength=pool.pool_size).double() / max(1, len(chosen))
             owned = _owned_share(shares, owners, index)
+            first = torch.cat(first_picks) if first_picks else torch.zeros(0, dtype=torch.long)
+            first_shares = torch.bincount(first, minlength=pool.pool_size).double() / max(
+                1, len(first)
+            )
+            length = float(np.mean(score.lengths)) if score.lengths else float("nan")
             oracle[0] = [a for a, owner in owners.items() if owner == index] or None
             forced = evaluator.evaluate_task(method, task).score if oracle[0] is not None else None
             oracle[0] = None
@@ -167,11 +191,14 @@ def evaluation_lines(method, sequence, config: dict, trained: int, matrix) -> li
                 f"return {score.mean_return:.3f}; run: R[{index},{index}] "
                 f"{float(matrix[index][index]):.3f}, R[{trained - 1},{index}] "
                 f"{float(matrix[trained - 1][index]):.3f}  owned {owned:.3f}  "
-                f"{_shares_text(shares, owners)}"
+                f"{_shares_text(shares, owners)}; at t=0 ({len(first)} episode starts, mean length "
+                f"{length:.0f}): owned {_owned_share(first_shares, owners, index):.3f}  "
+                f"{_shares_text(first_shares, owners)}"
             )
     finally:
         evaluator.close()
         pool.select = select
+        learner.query_embedding = query_embedding
     return lines
 
 
