@@ -5,6 +5,13 @@ Each episode has its own seed (from ``corl_bench.seeding``); a finished env is r
 the next seed (autoreset is disabled, so nothing runs unseeded). ``act`` is called once
 per env step for all parallel envs, with one generator per env slot seeded by that slot's
 current episode seed, so stochastic actions depend on the episode, not on its slot.
+
+Once the seeds run out, a slot whose episode ended idles: the vector env still steps it, but
+nothing it does is recorded. With ``skip_idle`` the policy is asked for the running slots'
+actions only (the idle ones get zeros): for a policy whose rows do not depend on each other
+this is the same actions for less work, which an evaluation whose episodes end at different
+steps (a hopper falls at 40 steps, another runs 1000) spends mostly on idle slots otherwise.
+A policy that keeps per-slot state (a history) must see every slot, so it is off by default.
 """
 
 from __future__ import annotations
@@ -94,6 +101,23 @@ class EpisodeRunner:
     def done(self) -> bool:
         return all(slot is None for slot in self.slots)
 
+    @property
+    def active(self) -> np.ndarray:
+        """(n,) bool: the slots running an episode (the others idle)."""
+        return np.array([slot is not None for slot in self.slots], dtype=bool)
+
+    def act_on_active(self, act: Callable[[np.ndarray, list], np.ndarray]) -> np.ndarray:
+        """``act(observations, rngs)`` on the running slots only, zeros for the idle ones."""
+        active = self.active
+        if active.all():
+            return np.asarray(act(self.observations, self.rngs))
+        rows = np.asarray(
+            act(self.observations[active], [r for r, a in zip(self.rngs, active) if a])
+        )
+        actions = np.zeros((self.n, *rows.shape[1:]), dtype=rows.dtype)
+        actions[active] = rows
+        return actions
+
     def step(self, actions) -> None:
         record, n = self.record, self.n
         actions = np.clip(np.asarray(actions, dtype=np.float64), self.low, self.high)
@@ -152,9 +176,11 @@ def run_episodes(
     record: bool = False,
     max_transitions: int | None = None,
     observe: Callable[[np.ndarray, np.ndarray], None] | None = None,
+    skip_idle: bool = False,
 ) -> list[Episode]:
     """Run one episode per seed, in completion order; ``observe(rewards, restarted)`` is
-    told after every step which slots start anew.
+    told after every step which slots start anew; ``skip_idle``: ``act`` sees the running
+    slots only (module docstring).
 
     With ``max_transitions`` the result is what ONE env would collect running the seeds in
     order until that many steps: the complete episodes of the shortest seed-order prefix
@@ -165,22 +191,38 @@ def run_episodes(
     most ``num_envs - 1`` episodes run and dropped)."""
     runner = EpisodeRunner(venv, seeds, record, max_transitions, observe)
     while not runner.done:
-        runner.step(act(runner.observations, runner.rngs))
+        if skip_idle:
+            runner.step(runner.act_on_active(act))
+        else:
+            runner.step(act(runner.observations, runner.rngs))
     return runner.episodes()
 
 
 def run_together(
-    runners: list[EpisodeRunner], act_all: Callable[[list[int], list[np.ndarray]], list]
+    runners: list[EpisodeRunner],
+    act_all: Callable[[list[int], list[np.ndarray]], list],
+    skip_idle: bool = False,
 ) -> None:
     """Step several runners in lockstep until each is done: every step, one
     ``act_all(indices, observations)`` call for the runners still running (their indices in
-    ``runners`` and their current observations) returns their actions, in that order."""
+    ``runners`` and their current observations: with ``skip_idle``, their running slots'
+    only, the idle ones stepped with zeros) returns their actions, in that order."""
     while True:
         running = [i for i, runner in enumerate(runners) if not runner.done]
         if not running:
             return
-        actions = act_all(running, [runners[i].observations for i in running])
-        for i, action in zip(running, actions):
+        masks = [runners[i].active if skip_idle else None for i in running]
+        observations = [
+            runners[i].observations if mask is None else runners[i].observations[mask]
+            for i, mask in zip(running, masks)
+        ]
+        actions = act_all(running, observations)
+        for i, mask, action in zip(running, masks, actions):
+            if mask is not None and not mask.all():
+                rows = np.asarray(action)
+                full = np.zeros((runners[i].n, *rows.shape[1:]), dtype=rows.dtype)
+                full[mask] = rows
+                action = full
             runners[i].step(action)
 
 

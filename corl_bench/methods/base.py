@@ -81,6 +81,10 @@ class Method(ABC):
         return None
 
     acts_on_tasks: bool = False  # act_tasks may serve several tasks in one call
+    # each row's action depends on its own observation (and the evaluation's seeded stream)
+    # only, not on per-slot state such as a history: the evaluator then asks for the
+    # running episodes' rows only
+    acts_per_row: bool = False
 
     def act_tasks(self, groups: list[tuple[np.ndarray, int]]) -> list[np.ndarray]:
         """``act`` for several tasks at once: (raw observations, task id) per task, their actions

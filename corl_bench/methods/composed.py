@@ -283,6 +283,13 @@ class ComposedMethod(Method):
         every task (``Strategy.shared_network``) and no per-episode history."""
         return bool(self.strategy.shared_network) and self.learner_cls.batch_kind != "segments"
 
+    @property
+    def acts_per_row(self) -> bool:
+        """No per-episode history: each row is acted on from its own observation. Not with a
+        compiled network (``run.compile``): it is compiled per batch shape (``dynamic=False``),
+        and the running rows' count changes through an evaluation."""
+        return self.learner_cls.batch_kind != "segments" and self.fast.compile_mode == "off"
+
     @torch.no_grad()
     def act_tasks(self, groups: list[tuple[np.ndarray, int]]) -> list[np.ndarray]:
         """``act`` for several tasks at once: ``groups`` of (raw observations, task id), each

@@ -2,8 +2,11 @@
 vectorized envs.
 
 Episodes use seeds from ``seeding.eval_episode_seeds`` (disjoint from data seeds), the same
-seeds at every evaluation point. Each env step is one batched ``method.act`` call for all
-parallel envs. Task-aware by default; task-agnostic runs withhold the task id.
+seeds at every evaluation point. Each env step is one batched ``method.act`` call for the
+parallel envs: those still running an episode, where the method acts on each row alone
+(``method.acts_per_row``: no per-episode history; an env whose episode ended while others
+run idles unasked), else all of them. Task-aware by default; task-agnostic runs withhold
+the task id.
 
 A method that can act on several tasks in one call (``method.acts_on_tasks``: one network for
 every task, no per-episode history) has all tasks of an evaluation stepped in lockstep, one
@@ -97,6 +100,7 @@ class Evaluator:
         self.reference_pair = resolve_pair(self.references, reference_scores)
         self._envs: dict[int, object] = {}
         self.together = True  # lockstep evaluation for methods that act on several tasks at once
+        self.skip_idle = True  # ask for the running episodes' rows only, where the method may
         self.env_steps = 0
         self.seconds = 0.0
 
@@ -131,7 +135,7 @@ class Evaluator:
             return [np.asarray(a)[:, : tasks[i].act_dim] for i, a in zip(indices, actions)]
 
         try:
-            run_together(runners, act_all)
+            run_together(runners, act_all, skip_idle=self.skip_idle and method.acts_per_row)
         finally:
             method.end_episodes()
         self.seconds += time.perf_counter() - started
@@ -157,6 +161,7 @@ class Evaluator:
                 act,
                 eval_episode_seeds(self.run_seed, task.index, self.episodes),
                 observe=method.observe,
+                skip_idle=self.skip_idle and method.acts_per_row,
             )
         finally:
             method.end_episodes()
