@@ -79,9 +79,10 @@ presets:
 # --set learner.grad_clip=0` gives 0.529 / 0.433 / 0.352 against the card's 0.526 / 0.445 /
 # 0.340 (2026-12-18, the tanh GELU the DT had then). So quick keeps L2M's dropout, clip and this
 # rate, and the DT's route to its tasks is the pre-trained backbone L2M assumes.
-# Alone it learns HalfCheetah between 5,000 and 10,000 updates (0.196 at 10,000, BC 0.233), and
-# argmax costs it there: the same weights score 0.251 acting with the expected bin centre
-# (learner.action_selection: mean); docs/methods/l2m.md, "Choosing the action token".
+# Alone, acting with the expected bin centre (learner.action_selection: mean), it learns
+# HalfCheetah between 5,000 and 10,000 updates (0.243 at 10,000, 1.04x BC; seed 0, the exact
+# GELU), and argmax costs it all of that: the same weights score 0.009 (with the tanh GELU
+# of revision 1: 0.196 and 0.251); docs/methods/l2m.md, "Choosing the action token".
 deviations:
   - "backbone first-task: without pre-training data the backbone is trained on the first task and then frozen; L2M pre-trains it for 1M steps on tasks outside the sequence"
   - "--task-agnostic with per-task target returns (d4rl-*): the method gets no task id, so each sample is conditioned on the target of its matched modulator (the target of the task that selected that modulator most; a modulator no task trained falls back to the highest target); L2M's evaluation knows the environment and sets its target from it even when it picks modulators by key matching"
