@@ -24,7 +24,8 @@ task's key.
 run was ``--task-agnostic``: the scores of the checkpoint's last matrix row, which each line
 shows beside R[i, i]), counting the picks at every env step, on the states the policy
 visits, and apart the picks at each episode's first step (``at t=0``, where the episode's
-state is the environment's initial one), beside the episodes' mean length; then once more
+state is the environment's initial one; an env idling after its episode restarts too, and
+those starts count), beside the episodes' mean length; then once more
 with matching restricted to the modulators the task owns (an oracle that knows the task id,
 which L2M's matching does not have), on the same weights and episode seeds. Where the
 restricted score is the task's R[i, i] and the plain one is lower, the forgetting is all
