@@ -156,6 +156,26 @@ def test_summary_values(tmp_path):
     assert summary.attrs["notes"] == []
 
 
+def test_the_transfer_table_gives_each_tasks_forward_transfer(tmp_path):
+    """The terms of the FWT column, per task: seed 0's FT = (1/8, skipped, -1/3), seed 1's
+    (4/9, 2/5, -1/8) (hand-computed above); a task skipped on one seed is the other's."""
+    from corl_bench.report.document import transfer_table
+
+    _experiment(tmp_path)
+    records = load_experiment(tmp_path)
+    table = transfer_table(records, SEQUENCE, ["finetune", "separate"])
+    assert table.headers == ["Method", *TASKS, "seeds"]
+    assert table.rows == [["finetune", "0.28", "0.40", "-0.23", "2"]]  # 41/144, 2/5, -11/48
+    # skipped on every seed: separate at the maximum on seed 1's task 1 too
+    (tmp_path / SEQUENCE / "separate" / "seed1").rename(tmp_path / "away")
+    _write_run(tmp_path, "separate", 1, SEPARATE_LAST, OWN_SCORES[("separate", 0)], True)
+    table = transfer_table(load_experiment(tmp_path), SEQUENCE, ["finetune", "separate"])
+    assert table.rows[0][2] == "skipped"
+    # no separate runs: no table
+    shutil.rmtree(tmp_path / SEQUENCE / "separate")
+    assert transfer_table(load_experiment(tmp_path), SEQUENCE, ["finetune"]) is None
+
+
 def test_fwt_falls_back_to_mean_reference_auc(tmp_path):
     _experiment(tmp_path)
     shutil.rmtree(tmp_path / SEQUENCE / "separate" / "seed1")

@@ -153,6 +153,40 @@ def task_table(records: list, sequence: str, order: list[str]) -> Table:
     )
 
 
+TRANSFER_LEGEND = (
+    "Forward transfer per task, Continual World's FT_i = (AUC_i - AUC_i^b) / (1 - AUC_i^b): "
+    "AUC_i the mean of task i's curve in its own phase, AUC_i^b the same for `separate` of the "
+    "same seed; mean over the seeds where it is defined. skipped: `separate` reached the "
+    "maximum there on every seed (the ratio is undefined). The FWT column above is each "
+    "seed's mean over these tasks; where `separate` nearly reaches the maximum, one task's "
+    "ratio is large."
+)
+
+
+def transfer_table(records: list, sequence: str, order: list[str]) -> Table | None:
+    """Each continual method's forward transfer per task (mean over its seeds), the terms
+    of the FWT column; None without `separate` runs to compare with."""
+    from corl_bench.report.aggregate import REFERENCE_METHOD, group_runs, score_matrices
+
+    groups = {m: runs for (seq, m), runs in group_runs(records).items() if seq == sequence}
+    if REFERENCE_METHOD not in groups:
+        return None
+    tasks = groups[REFERENCE_METHOD][0].task_names
+    matrices = {m: v for (seq, m), v in score_matrices(records).items() if seq == sequence}
+    rows = []
+    for method in [m for m in order if m in groups and not groups[m][0].is_reference]:
+        values = matrices[method][("forward_transfer", "last")]
+        cells = []
+        for i in range(len(tasks)):
+            column = values[:, i]
+            finite = column[np.isfinite(column)]
+            cells.append(f"{finite.mean():.2f}" if finite.size else "skipped")
+        rows.append([method, *cells, str(len(groups[method]))])
+    return Table(
+        "Forward transfer per task", ["Method", *tasks, "seeds"], rows, [], TRANSFER_LEGEND
+    )
+
+
 def interval_table(intervals: pd.DataFrame, sequence: str) -> Table:
     part = intervals[intervals["sequence"] == sequence]
 

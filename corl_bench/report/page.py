@@ -608,6 +608,8 @@ def write_page(
     ]
     poi = document.improvement_table(improvement, chosen)
     tables += [poi] if poi is not None else []
+    transfer = document.transfer_table(records, chosen, order)
+    tables += [transfer] if transfer is not None else []
     tables.append(document.fairness_table(fairness, chosen))
     for table in tables:
         lines += document.markdown_table(table)
