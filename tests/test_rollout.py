@@ -48,7 +48,16 @@ def _policy(asked: list[int]):
 
 
 def _summary(episodes):
-    return sorted((e.seed, e.length, round(e.episode_return, 9)) for e in episodes)
+    return sorted((e.seed, e.length, e.episode_return) for e in episodes)
+
+
+def _same_episodes(a, b) -> bool:
+    """The same seeds and lengths, and returns within 1e-9 (not their bits: numpy's tanh may
+    take another vector path for another row count)."""
+    first, second = _summary(a), _summary(b)
+    return [x[:2] for x in first] == [x[:2] for x in second] and [
+        x[2] for x in first
+    ] == pytest.approx([x[2] for x in second], abs=1e-9)
 
 
 def test_skip_idle_asks_for_the_running_rows_only_and_changes_no_episode():
@@ -56,7 +65,7 @@ def test_skip_idle_asks_for_the_running_rows_only_and_changes_no_episode():
     everyone, running = [], []
     full = run_episodes(CountdownEnvs(3), _policy(everyone), seeds)
     skipped = run_episodes(CountdownEnvs(3), _policy(running), seeds, skip_idle=True)
-    assert _summary(full) == _summary(skipped)
+    assert _same_episodes(full, skipped)
     assert set(everyone) == {3} and len(everyone) == len(running)
     assert min(running) == 1 and sum(running) == sum(e.length for e in full) < sum(everyone)
 
@@ -77,7 +86,7 @@ def test_run_together_skips_each_runners_idle_slots():
     run_together(plain, act_all(asked_plain))
     run_together(skipped, act_all(asked_skipped), skip_idle=True)
     for a, b in zip(plain, skipped):
-        assert _summary(a.episodes()) == _summary(b.episodes())
+        assert _same_episodes(a.episodes(), b.episodes())
     assert asked_plain[0] == [3, 2] and asked_skipped[0] == [2, 1]  # one of 3 and 2 slots idle
     assert sum(map(sum, asked_skipped)) == sum(e.length for r in skipped for e in r.episodes())
 
